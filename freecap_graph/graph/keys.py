@@ -1,0 +1,82 @@
+"""The one module that encodes GTSAM keys.
+
+GTSAM keys are 64-bit integers; a ``gtsam.Symbol`` puts a character in the top 8 bits and
+an index in the low 56. We keep that layout (so ``gtsam.DefaultKeyFormatter`` prints them
+readably) and pack our indices into the 56 bits:
+
+- camera pose ``wTc(c, t)``:  char ``'x'``, index = c << 32 | t        (c < 2^16, t < 2^32)
+- joint ``wPj(p, j, t)``:     char ``'l'``, index = p << 40 | j << 32 | t (p < 2^16, j < 2^8)
+- velocity of a joint (if used): char ``'v'``, same packing as joints.
+
+``t`` is a frame index on the state grid of the graph (see ``graph/timing.py``), not a
+timestamp.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+_CHAR_SHIFT = 56
+_INDEX_MASK = (1 << _CHAR_SHIFT) - 1
+_T_BITS = 32
+_T_MASK = (1 << _T_BITS) - 1
+
+CAMERA_CHAR = "x"
+JOINT_CHAR = "l"
+VELOCITY_CHAR = "v"
+
+
+class KeyError_(ValueError):
+    """An index is out of the range the key layout can hold."""
+
+
+def _sym(char: str, index: int) -> int:
+    return (ord(char) << _CHAR_SHIFT) | index
+
+
+def _check(name: str, v: int, bits: int) -> None:
+    if not 0 <= v < (1 << bits):
+        raise KeyError_(f"{name}={v} out of range [0, 2^{bits})")
+
+
+def camera_key(c: int, t: int) -> int:
+    """Key of camera ``c``'s pose at state frame ``t``."""
+    _check("c", c, 16)
+    _check("t", t, _T_BITS)
+    return _sym(CAMERA_CHAR, (c << _T_BITS) | t)
+
+
+def joint_key(p: int, j: int, t: int) -> int:
+    """Key of joint ``j`` of person ``p`` at state frame ``t``."""
+    _check("p", p, 16)
+    _check("j", j, 8)
+    _check("t", t, _T_BITS)
+    return _sym(JOINT_CHAR, (p << 40) | (j << _T_BITS) | t)
+
+
+def velocity_key(p: int, j: int, t: int) -> int:
+    _check("p", p, 16)
+    _check("j", j, 8)
+    _check("t", t, _T_BITS)
+    return _sym(VELOCITY_CHAR, (p << 40) | (j << _T_BITS) | t)
+
+
+class DecodedKey(NamedTuple):
+    kind: str  # "camera" | "joint" | "velocity"
+    c: int | None
+    p: int | None
+    j: int | None
+    t: int
+
+
+def decode(key: int) -> DecodedKey:
+    """Inverse of the key constructors."""
+    ch = chr(key >> _CHAR_SHIFT)
+    idx = key & _INDEX_MASK
+    t = idx & _T_MASK
+    if ch == CAMERA_CHAR:
+        return DecodedKey("camera", idx >> _T_BITS, None, None, t)
+    if ch in (JOINT_CHAR, VELOCITY_CHAR):
+        return DecodedKey("joint" if ch == JOINT_CHAR else "velocity", None, idx >> 40,
+                          (idx >> _T_BITS) & 0xFF, t)
+    raise KeyError_(f"key {key} (char {ch!r}) is not a freecap-graph key")

@@ -1,0 +1,321 @@
+"""On-disk session format: a folder with a versioned ``session.yaml`` and ``.npz`` arrays.
+
+Layout::
+
+    SESSION/
+      session.yaml              manifest (this module's SCHEMA_VERSION)
+      lidar/people.npz          LidarPeople arrays
+      lidar/scans.npz           optional LidarScans arrays
+      cameras/<id>.npz          CameraPeople arrays, one per camera
+      ground_truth.npz          optional GroundTruth arrays
+
+Every ``.npz`` is read with ``allow_pickle=False``. Every error on bad input is an
+``InputError`` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import math
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from freecap_graph.core.skeleton import CONVENTIONS
+from freecap_graph.core.types import (
+    CameraIntrinsics,
+    CameraPeople,
+    CameraStream,
+    GroundTruth,
+    LidarPeople,
+    LidarScans,
+    Session,
+    ShapeError,
+    SmplParams,
+)
+from freecap_graph.io.atomic import atomic_savez, atomic_write_text
+from freecap_graph.io.errors import InputError
+
+FORMAT_NAME = "freecap-session"
+SCHEMA_VERSION = 1
+MANIFEST = "session.yaml"
+
+
+# --- writing ----------------------------------------------------------------------------
+
+def write_session(session: Session, out_dir: str | Path) -> Path:
+    """Write ``session`` to ``out_dir`` (created). Each file is written atomically, and the
+    manifest last, so a folder without ``session.yaml`` is an incomplete write."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lp = session.lidar_people
+    atomic_savez(out / "lidar/people.npz", timestamps_s=lp.timestamps_s, track_ids=lp.track_ids,
+                 keypoints_w=lp.keypoints_w, keypoint_conf=lp.keypoint_conf,
+                 body_pose=lp.body_pose, num_points=lp.num_points)
+    manifest: dict[str, Any] = {
+        "format": FORMAT_NAME,
+        "schema_version": SCHEMA_VERSION,
+        "name": session.name,
+        "units": {"length": "m", "time": "s", "angle": "rad", "image": "px"},
+        "world_frame": "lidar",
+        "lidar": {"rate_hz": float(session.lidar_rate_hz), "keypoint_convention": "smpl24",
+                  "people": "lidar/people.npz"},
+        "cameras": [],
+    }
+    if session.scans is not None:
+        s = session.scans
+        atomic_savez(out / "lidar/scans.npz", timestamps_s=s.timestamps_s, points_w=s.points_w,
+                     offsets=s.offsets, labels=s.labels)
+        manifest["lidar"]["scans"] = "lidar/scans.npz"
+    for cam in session.cameras:
+        rel = f"cameras/{cam.camera_id}.npz"
+        p = cam.people
+        atomic_savez(out / rel, timestamps_s=p.timestamps_s, track_ids=p.track_ids,
+                     keypoints_px=p.keypoints_px, body_pose=p.body_pose)
+        k = cam.intrinsics
+        manifest["cameras"].append({
+            "id": cam.camera_id,
+            "rate_hz": float(cam.rate_hz),
+            "keypoint_convention": p.convention,
+            "intrinsics": {"K": k.K.tolist(), "dist": k.dist.tolist(),
+                           "width_px": int(k.width_px), "height_px": int(k.height_px)},
+            "observations": rel,
+        })
+    if session.ground_truth is not None:
+        _write_ground_truth(session.ground_truth, out / "ground_truth.npz")
+        manifest["ground_truth"] = "ground_truth.npz"
+    atomic_write_text(out / MANIFEST, yaml.safe_dump(manifest, sort_keys=False))
+    return out
+
+
+def _write_ground_truth(gt: GroundTruth, path: Path) -> None:
+    arrays: dict[str, np.ndarray] = {
+        "person_ids": gt.person_ids,
+        "joints_w": gt.joints_w,
+        "smpl_theta": np.stack([s.theta for s in gt.smpl]) if gt.smpl else np.zeros((0, 0, 24, 3)),
+        "smpl_beta": np.stack([s.beta for s in gt.smpl]) if gt.smpl else np.zeros((0, 10)),
+        "smpl_trans": np.stack([s.trans for s in gt.smpl]) if gt.smpl else np.zeros((0, 0, 3)),
+        "smpl_model": np.array(gt.smpl[0].model_name if gt.smpl else ""),
+        "lidar_track_person": gt.lidar_track_person,
+        "camera_ids": np.array(sorted(gt.camera_wTc), dtype=str),
+    }
+    for cid in gt.camera_wTc:
+        arrays[f"cam_{cid}_wTc"] = gt.camera_wTc[cid]
+        arrays[f"cam_{cid}_times_s"] = gt.camera_times_s[cid]
+        arrays[f"cam_{cid}_track_person"] = gt.camera_track_person.get(cid, np.zeros(0, np.int64))
+    if gt.point_person_ids is not None:
+        arrays["point_person_ids"] = gt.point_person_ids
+    atomic_savez(path, **arrays)
+
+
+# --- reading ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Npz:
+    """A loaded ``.npz`` whose lookups raise ``InputError`` naming the file and key."""
+
+    path: Path
+    data: dict[str, np.ndarray]
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self.data:
+            raise InputError(self.path, key, f"missing array (file has: {sorted(self.data)})")
+        return self.data[key]
+
+    def get(self, key: str) -> np.ndarray | None:
+        return self.data.get(key)
+
+
+def _load_npz(path: Path, field: str) -> _Npz:
+    if not path.is_file():
+        raise InputError(path, field, "file not found")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return _Npz(path, {k: z[k] for k in z.files})
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+        raise InputError(path, field, f"not a readable .npz ({e})") from None
+
+
+def _req(d: dict, key: str, path: Path, prefix: str) -> Any:
+    if not isinstance(d, dict) or key not in d:
+        raise InputError(path, f"{prefix}{key}", "missing")
+    return d[key]
+
+
+def _wrap(path: Path, fn, *args, **kw):
+    """Build a dataclass, turning its ShapeError into an InputError naming the file."""
+    try:
+        return fn(*args, **kw)
+    except ShapeError as e:
+        field, _, reason = str(e).partition(": ")
+        raise InputError(path, field, reason) from None
+    except ValueError as e:  # e.g. UnknownConventionError
+        raise InputError(path, "keypoint_convention", str(e)) from None
+
+
+def read_manifest(session_dir: str | Path) -> dict:
+    root = Path(session_dir)
+    mpath = root / MANIFEST
+    if not root.is_dir():
+        raise InputError(root, "session", "not a directory")
+    if not mpath.is_file():
+        raise InputError(mpath, "session.yaml", "file not found")
+    try:
+        m = yaml.safe_load(mpath.read_text())
+    except yaml.YAMLError as e:
+        raise InputError(mpath, "yaml", f"not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(m, dict):
+        raise InputError(mpath, "manifest", "top level must be a mapping")
+    if m.get("format") != FORMAT_NAME:
+        raise InputError(mpath, "format", f"expected {FORMAT_NAME!r}, got {m.get('format')!r}")
+    ver = m.get("schema_version")
+    if not isinstance(ver, int):
+        raise InputError(mpath, "schema_version", f"must be an integer, got {ver!r}")
+    if ver > SCHEMA_VERSION:
+        raise InputError(mpath, "schema_version",
+                         f"version {ver} is newer than this freecap-graph supports "
+                         f"({SCHEMA_VERSION}); upgrade freecap-graph")
+    if ver < 1:
+        raise InputError(mpath, "schema_version", f"invalid version {ver}")
+    units = m.get("units", {})
+    if units and units.get("length", "m") != "m":
+        raise InputError(mpath, "units.length", f"only metres are supported, got {units['length']!r}")
+    return m
+
+
+def _read_intrinsics(ci: dict, mpath: Path, prefix: str) -> CameraIntrinsics:
+    intr = _req(ci, "intrinsics", mpath, prefix)
+    p = prefix + "intrinsics."
+    try:
+        K = np.asarray(_req(intr, "K", mpath, p), dtype=np.float64)
+        dist = np.asarray(intr.get("dist", [0.0] * 5), dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(mpath, p + "K", "must be a 3x3 list of numbers") from None
+    if K.shape != (3, 3):
+        raise InputError(mpath, p + "K", f"expected 3x3, got shape {K.shape}")
+    if not np.all(np.isfinite(K)):
+        raise InputError(mpath, p + "K", "contains NaN or inf")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InputError(mpath, p + "K", f"focal length must be positive (fx={K[0, 0]}, "
+                                         f"fy={K[1, 1]})")
+    if dist.shape != (5,):
+        raise InputError(mpath, p + "dist", f"expected 5 coefficients, got {dist.size}")
+    w, h = _req(intr, "width_px", mpath, p), _req(intr, "height_px", mpath, p)
+    if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
+        raise InputError(mpath, p + "width_px/height_px", f"must be positive integers ({w}, {h})")
+    return CameraIntrinsics(K, dist, w, h)
+
+
+def _rate(d: dict, mpath: Path, field: str) -> float:
+    r = _req(d, "rate_hz", mpath, field + ".")
+    if not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
+        raise InputError(mpath, f"{field}.rate_hz", f"must be a positive number, got {r!r}")
+    return float(r)
+
+
+def read_session(session_dir: str | Path, *, load_scans: bool = True) -> Session:
+    """Read and validate a session folder. Raises ``InputError`` on any malformed input."""
+    root = Path(session_dir)
+    m = read_manifest(root)
+    mpath = root / MANIFEST
+    lid = _req(m, "lidar", mpath, "")
+    lconv = lid.get("keypoint_convention", "smpl24")
+    if lconv != "smpl24":
+        raise InputError(mpath, "lidar.keypoint_convention",
+                         f"LiDAR keypoints must be smpl24, got {lconv!r}")
+    lrate = _rate(lid, mpath, "lidar")
+    ppath = root / _req(lid, "people", mpath, "lidar.")
+    z = _load_npz(ppath, "lidar.people")
+    lp = _wrap(ppath, LidarPeople, z["timestamps_s"], z["track_ids"], z["keypoints_w"],
+               z["keypoint_conf"], z["body_pose"], z["num_points"])
+    scans = None
+    if load_scans and lid.get("scans"):
+        spath = root / lid["scans"]
+        s = _load_npz(spath, "lidar.scans")
+        scans = _wrap(spath, LidarScans, s["timestamps_s"], s["points_w"], s["offsets"],
+                      s["labels"])
+    cams = []
+    cam_list = m.get("cameras") or []
+    if not isinstance(cam_list, list):
+        raise InputError(mpath, "cameras", "must be a list")
+    seen = set()
+    for i, ci in enumerate(cam_list):
+        prefix = f"cameras[{i}]."
+        cid = str(_req(ci, "id", mpath, prefix))
+        if cid in seen:
+            raise InputError(mpath, prefix + "id", f"duplicate camera id {cid!r}")
+        seen.add(cid)
+        conv = _req(ci, "keypoint_convention", mpath, prefix)
+        if conv not in CONVENTIONS:
+            raise InputError(mpath, prefix + "keypoint_convention",
+                             f"unknown convention {conv!r}; known: {sorted(CONVENTIONS)}")
+        intr = _read_intrinsics(ci, mpath, prefix)
+        opath = root / _req(ci, "observations", mpath, prefix)
+        o = _load_npz(opath, prefix + "observations")
+        people = _wrap(opath, CameraPeople, o["timestamps_s"], o["track_ids"],
+                       o["keypoints_px"], conv, o["body_pose"])
+        cams.append(CameraStream(cid, intr, people, _rate(ci, mpath, prefix.rstrip("."))))
+    gt = None
+    if m.get("ground_truth"):
+        gt = _read_ground_truth(root / m["ground_truth"], [c.camera_id for c in cams])
+    return Session(str(m.get("name", root.name)), lrate, lp, tuple(cams), scans, gt)
+
+
+def _read_ground_truth(path: Path, camera_ids: list[str]) -> GroundTruth:
+    z = _load_npz(path, "ground_truth")
+    theta, beta, trans = z["smpl_theta"], z["smpl_beta"], z["smpl_trans"]
+    model = str(z["smpl_model"])
+    pids = z["person_ids"]
+    try:
+        smpl = tuple(SmplParams(theta[p], beta[p], trans[p], model) for p in range(len(pids)))
+    except (ShapeError, IndexError) as e:
+        raise InputError(path, "smpl_theta/smpl_beta/smpl_trans", str(e)) from None
+    wTc, times, tracks = {}, {}, {}
+    for cid in [str(c) for c in z["camera_ids"]]:
+        wTc[cid] = z[f"cam_{cid}_wTc"]
+        times[cid] = z[f"cam_{cid}_times_s"]
+        tracks[cid] = z[f"cam_{cid}_track_person"]
+    return _wrap(path, GroundTruth, pids, z["joints_w"], smpl, wTc, times,
+                 z["lidar_track_person"], tracks, z.get("point_person_ids"))
+
+
+@dataclass(frozen=True)
+class SessionSummary:
+    name: str
+    lidar_frames: int
+    lidar_rate_hz: float
+    lidar_tracks: int
+    time_span_s: tuple[float, float]
+    cameras: tuple[tuple[str, int, int, float], ...]  # (id, frames, tracks, rate_hz)
+    has_scans: bool
+    has_ground_truth: bool
+    gt_people: int
+
+    def format(self) -> str:
+        lines = [
+            f"session   {self.name}",
+            f"lidar     {self.lidar_frames} frames @ {self.lidar_rate_hz:g} Hz, "
+            f"{self.lidar_tracks} person tracks, raw scans: {'yes' if self.has_scans else 'no'}",
+            f"time span {self.time_span_s[0]:.3f} .. {self.time_span_s[1]:.3f} s "
+            f"({self.time_span_s[1] - self.time_span_s[0]:.2f} s)",
+        ]
+        for cid, nf, nt, r in self.cameras:
+            lines.append(f"camera    {cid}: {nf} frames @ {r:g} Hz, {nt} person tracks")
+        lines.append("ground truth: " + (f"yes ({self.gt_people} people)"
+                                         if self.has_ground_truth else "no"))
+        return "\n".join(lines)
+
+
+def summarize(session: Session) -> SessionSummary:
+    t = session.lidar_people.timestamps_s
+    span = (float(t[0]), float(t[-1])) if len(t) else (0.0, 0.0)
+    cams = tuple((c.camera_id, len(c.people.timestamps_s), len(c.people.track_ids), c.rate_hz)
+                 for c in session.cameras)
+    gt = session.ground_truth
+    return SessionSummary(session.name, len(t), session.lidar_rate_hz,
+                          len(session.lidar_people.track_ids), span, cams,
+                          session.scans is not None, gt is not None,
+                          0 if gt is None else len(gt.person_ids))

@@ -1,0 +1,41 @@
+import gtsam
+import pytest
+
+from freecap_graph.graph import keys
+
+
+def test_keys_unique_and_round_trip():
+    seen = set()
+    for c in range(3):
+        for t in (0, 1, 599, 2**31):
+            k = keys.camera_key(c, t)
+            assert k not in seen
+            seen.add(k)
+            d = keys.decode(k)
+            assert (d.kind, d.c, d.t) == ("camera", c, t)
+    for p in (0, 1, 11, 65535):
+        for j in range(24):
+            for t in (0, 7, 3000):
+                for ctor, kind in ((keys.joint_key, "joint"), (keys.velocity_key, "velocity")):
+                    k = ctor(p, j, t)
+                    assert k not in seen
+                    seen.add(k)
+                    d = keys.decode(k)
+                    assert (d.kind, d.p, d.j, d.t) == (kind, p, j, t)
+
+
+def test_keys_are_gtsam_symbols():
+    k = keys.joint_key(3, 5, 42)
+    s = gtsam.Symbol(k)
+    assert chr(s.chr()) == "l"
+    assert s.index() == (3 << 40) | (5 << 32) | 42
+    assert gtsam.Symbol(keys.camera_key(1, 9)).index() == (1 << 32) | 9
+
+
+def test_key_range_checked():
+    with pytest.raises(ValueError):
+        keys.joint_key(0, 256, 0)
+    with pytest.raises(ValueError):
+        keys.camera_key(-1, 0)
+    with pytest.raises(ValueError):
+        keys.decode(gtsam.symbol("q", 1))
