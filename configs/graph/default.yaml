@@ -1,0 +1,36 @@
+# Factor-graph noise model. Every value is a standard deviation (or threshold) in the
+# physical unit named by its key suffix.
+lidar:
+  sigma_m: 0.045            # LiDAR keypoint sigma at confidence 1, close range, many points
+  range_ref_m: 15.0         # sigma grows as (1 + range / range_ref_m)
+  points_ref: 300           # sigma grows as sqrt(points_ref / num_points) when fewer points
+  max_sigma_m: 0.5
+  min_conf: 0.05            # keypoints below this confidence get no prior
+reprojection:
+  sigma_px: 4.0             # at confidence 1; divided by confidence
+  huber_k: 1.345            # Huber threshold, in sigmas
+  min_conf: 0.2
+  keypoint_offset_inflation: 1.0   # times the documented COCO->SMPL offset, projected to px
+  max_interp_gap_s: 0.05    # camera frames farther than this from a state time are not used
+joint_smoothness:
+  sigma_accel_mps2: 8.0     # constant-velocity model: sigma of joint acceleration
+camera_smoothness:
+  sigma_rot_deg_per_s: 60.0 # random walk between consecutive states
+  sigma_trans_m_per_s: 2.0
+camera_prior:
+  sigma_rot_deg: 30.0       # weak prior at the PCM pose: keeps every pose determinate
+  sigma_trans_m: 5.0
+bones:
+  sigma_m: 0.02             # per-person bone length (median of LiDAR keypoints)
+  enabled: true
+observability:
+  min_points: 6             # a camera pose with fewer valid reprojections is unobservable
+  min_spread_m: 0.15        # second singular value of its 3D points' spread
+outliers:
+  association_max_median_px: 30.0   # post-solve: drop a camera-person association above this
+solver:
+  linear_solver: multifrontal_cholesky   # multifrontal_cholesky | cholmod | pcg | sequential_cholesky
+  max_iterations: 30
+  relative_error_tol: 1.0e-5
+  absolute_error_tol: 1.0e-5
+  lambda_upper_bound: 1.0e6

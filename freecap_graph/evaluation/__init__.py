@@ -1,0 +1,1 @@
+"""Evaluation: body-pose metrics and camera-trajectory metrics."""

@@ -1,0 +1,182 @@
+"""Small builders, one per factor kind, all GTSAM built-ins (no Python callbacks).
+
+| term | GTSAM factor |
+|---|---|
+| reprojection | ``GenericProjectionFactorCal3_S2`` + Huber, sigma_px / confidence |
+| LiDAR keypoint | ``PriorFactorPoint3``, sigma_m from confidence, range, point count |
+| joint smoothness | constant velocity: 3-frame ``JacobianFactor`` in ``LinearContainerFactor`` |
+| camera smoothness | random walk: ``BetweenFactorPose3(x_k, x_k+1, identity)`` |
+| bone length | ``RangeFactor3`` with a per-person length |
+| weak camera prior | ``PriorFactorPose3`` at the PCM pose (keeps every pose determinate) |
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+from freecap_graph.graph import keys
+from freecap_graph.graph.params import GraphParams
+
+# Noise models are shared between factors whose sigma rounds to the same value on a log
+# grid (2 % steps): creating one model per factor costs more than the factor itself.
+_LOG_STEP = math.log(1.02)
+
+
+def _qsigma(s: float) -> float:
+    return math.exp(round(math.log(s) / _LOG_STEP) * _LOG_STEP)
+
+
+class NoiseCache:
+    """Memoised noise models, keyed by kind and quantised sigma."""
+
+    def __init__(self, huber_k: float):
+        self._huber = gtsam.noiseModel.mEstimator.Huber.Create(huber_k)
+        self._cache: dict[tuple, gtsam.noiseModel.Base] = {}
+
+    def iso(self, dim: int, sigma: float):
+        k = ("iso", dim, _qsigma(sigma))
+        m = self._cache.get(k)
+        if m is None:
+            m = self._cache[k] = gtsam.noiseModel.Isotropic.Sigma(dim, k[2])
+        return m
+
+    def robust_px(self, sigma_px: float):
+        k = ("huber", _qsigma(sigma_px))
+        m = self._cache.get(k)
+        if m is None:
+            m = self._cache[k] = gtsam.noiseModel.Robust.Create(
+                self._huber, gtsam.noiseModel.Isotropic.Sigma(2, k[1]))
+        return m
+
+
+def lidar_sigma_m(conf: np.ndarray, range_m: np.ndarray, num_points: np.ndarray,
+                  params: GraphParams) -> np.ndarray:
+    """Per-keypoint LiDAR sigma in metres (vectorised; inf where below min_conf)."""
+    lp = params.lidar
+    s = lp.sigma_m / np.maximum(conf, 1e-3)
+    s = s * (1.0 + range_m / lp.range_ref_m)
+    s = s * np.sqrt(np.maximum(1.0, lp.points_ref / np.maximum(num_points, 1)))
+    s = np.minimum(s, lp.max_sigma_m)
+    return np.where(conf >= lp.min_conf, s, np.inf)
+
+
+def add_lidar_priors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarray,
+                     kp: np.ndarray, sigma_m: np.ndarray, noise: NoiseCache) -> int:
+    """Priors on person p's joints at states ``k_idx``; kp (n, 24, 3), sigma_m (n, 24)."""
+    n = 0
+    for i, k in enumerate(k_idx):
+        for j in range(kp.shape[1]):
+            s = sigma_m[i, j]
+            if np.isfinite(s) and np.isfinite(kp[i, j, 0]):
+                graph.add(gtsam.PriorFactorPoint3(keys.joint_key(p, j, int(k)), kp[i, j],
+                                                  noise.iso(3, float(s))))
+                n += 1
+    return n
+
+
+def constant_velocity_coeffs(t0: float, t1: float, t2: float) -> tuple[float, float, float]:
+    """Weights (c0, c1, c2) with c0 x0 + c1 x1 + c2 x2 = acceleration for uneven steps."""
+    d0, d1 = t1 - t0, t2 - t1
+    return 2.0 / (d0 * (d0 + d1)), -2.0 / (d0 * d1), 2.0 / (d1 * (d0 + d1))
+
+
+def constant_velocity_factor(k0: int, k1: int, k2: int, t: tuple[float, float, float],
+                             sigma_accel_mps2: float) -> gtsam.LinearContainerFactor:
+    """Linear 3-frame constant-velocity factor on Point3 keys (exact: Point3 is a vector
+    space). Residual: the finite-difference acceleration, sigma in m/s^2."""
+    c0, c1, c2 = constant_velocity_coeffs(*t)
+    eye = np.eye(3)
+    jf = gtsam.JacobianFactor(k0, c0 * eye, k1, c1 * eye, k2, c2 * eye, np.zeros(3),
+                              gtsam.noiseModel.Isotropic.Sigma(3, sigma_accel_mps2))
+    lin = gtsam.Values()
+    for k in (k0, k1, k2):
+        lin.insert(k, np.zeros(3))
+    return gtsam.LinearContainerFactor(jf, lin)
+
+
+def add_joint_smoothness(graph, p: int, k_idx: np.ndarray, t_s: np.ndarray,
+                         params: GraphParams) -> int:
+    """Constant velocity along each joint's chain over consecutive states ``k_idx``."""
+    n = 0
+    sig = params.joint_smoothness.sigma_accel_mps2
+    for i in range(len(k_idx) - 2):
+        ks = k_idx[i:i + 3]
+        ts = (float(t_s[ks[0]]), float(t_s[ks[1]]), float(t_s[ks[2]]))
+        for j in range(24):
+            graph.add(constant_velocity_factor(keys.joint_key(p, j, int(ks[0])),
+                                               keys.joint_key(p, j, int(ks[1])),
+                                               keys.joint_key(p, j, int(ks[2])), ts, sig))
+            n += 1
+    return n
+
+
+def add_bone_lengths(graph, p: int, k_idx: np.ndarray, lengths_m: np.ndarray,
+                     bones: tuple[tuple[int, int], ...], sigma_m: float, noise: NoiseCache) -> int:
+    n = 0
+    m = noise.iso(1, sigma_m)
+    for k in k_idx:
+        for b, (a, c) in enumerate(bones):
+            if np.isfinite(lengths_m[b]):
+                graph.add(gtsam.RangeFactor3(keys.joint_key(p, a, int(k)),
+                                             keys.joint_key(p, c, int(k)),
+                                             float(lengths_m[b]), m))
+                n += 1
+    return n
+
+
+def camera_between_noise(dt_s: float, params: GraphParams):
+    cs = params.camera_smoothness
+    r = math.radians(cs.sigma_rot_deg_per_s) * dt_s
+    t = cs.sigma_trans_m_per_s * dt_s
+    return gtsam.noiseModel.Diagonal.Sigmas(np.array([r, r, r, t, t, t]))
+
+
+def add_camera_chain(graph, c: int, k_idx: np.ndarray, t_s: np.ndarray,
+                     params: GraphParams) -> int:
+    n = 0
+    for a, b in zip(k_idx[:-1], k_idx[1:]):
+        graph.add(gtsam.BetweenFactorPose3(keys.camera_key(c, int(a)), keys.camera_key(c, int(b)),
+                                           gtsam.Pose3(),
+                                           camera_between_noise(float(t_s[b] - t_s[a]), params)))
+        n += 1
+    return n
+
+
+def add_camera_priors(graph, c: int, k_idx: np.ndarray, wTc: np.ndarray,
+                      params: GraphParams) -> int:
+    cp = params.camera_prior
+    r, t = math.radians(cp.sigma_rot_deg), cp.sigma_trans_m
+    m = gtsam.noiseModel.Diagonal.Sigmas(np.array([r, r, r, t, t, t]))
+    for k in k_idx:
+        graph.add(gtsam.PriorFactorPose3(keys.camera_key(c, int(k)), gtsam.Pose3(wTc[k]), m))
+    return len(k_idx)
+
+
+def reprojection_sigma_px(conf: np.ndarray, offset_m: np.ndarray, depth_m: np.ndarray,
+                          focal_px: float, params: GraphParams) -> np.ndarray:
+    """Per-keypoint pixel sigma: detector noise / confidence, inflated by the documented
+    keypoint-to-SMPL-joint offset projected at the point's depth."""
+    rp = params.reprojection
+    det = rp.sigma_px / np.maximum(conf, 1e-3)
+    off = focal_px * rp.keypoint_offset_inflation * offset_m / np.maximum(depth_m, 0.5)
+    return np.sqrt(det ** 2 + off ** 2)
+
+
+def add_reprojections(graph, c: int, p: int, k_idx: np.ndarray, smpl_idx: np.ndarray,
+                      uv: np.ndarray, sigma_px: np.ndarray, cal: gtsam.Cal3_S2,
+                      noise: NoiseCache) -> int:
+    """uv (n, M, 2), sigma_px (n, M) (inf = skip)."""
+    n = 0
+    for i, k in enumerate(k_idx):
+        ck = keys.camera_key(c, int(k))
+        for m, j in enumerate(smpl_idx):
+            s = sigma_px[i, m]
+            if np.isfinite(s):
+                graph.add(gtsam.GenericProjectionFactorCal3_S2(
+                    uv[i, m], noise.robust_px(float(s)), ck, keys.joint_key(p, int(j), int(k)),
+                    cal))
+                n += 1
+    return n

@@ -1,0 +1,85 @@
+"""Typed parameters of the factor graph. Every noise term is a sigma in physical units.
+
+Defaults equal ``configs/graph/default.yaml``; load that file with
+``freecap_graph.config.load_params(GraphParams, path)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class LidarNoise:
+    sigma_m: float = 0.045
+    range_ref_m: float = 15.0
+    points_ref: int = 300
+    max_sigma_m: float = 0.5
+    min_conf: float = 0.05
+
+
+@dataclass(frozen=True)
+class ReprojectionNoise:
+    sigma_px: float = 4.0
+    huber_k: float = 1.345
+    min_conf: float = 0.2
+    keypoint_offset_inflation: float = 1.0
+    max_interp_gap_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class JointSmoothness:
+    sigma_accel_mps2: float = 8.0
+
+
+@dataclass(frozen=True)
+class CameraSmoothness:
+    sigma_rot_deg_per_s: float = 60.0
+    sigma_trans_m_per_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class CameraPrior:
+    sigma_rot_deg: float = 30.0
+    sigma_trans_m: float = 5.0
+
+
+@dataclass(frozen=True)
+class Bones:
+    sigma_m: float = 0.02
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
+class Observability:
+    min_points: int = 6
+    min_spread_m: float = 0.15
+
+
+@dataclass(frozen=True)
+class Outliers:
+    association_max_median_px: float = 30.0
+
+
+@dataclass(frozen=True)
+class SolverParams:
+    linear_solver: Literal["multifrontal_cholesky", "cholmod", "pcg", "sequential_cholesky"] = \
+        "multifrontal_cholesky"
+    max_iterations: int = 30
+    relative_error_tol: float = 1e-5
+    absolute_error_tol: float = 1e-5
+    lambda_upper_bound: float = 1e6
+
+
+@dataclass(frozen=True)
+class GraphParams:
+    lidar: LidarNoise = field(default_factory=LidarNoise)
+    reprojection: ReprojectionNoise = field(default_factory=ReprojectionNoise)
+    joint_smoothness: JointSmoothness = field(default_factory=JointSmoothness)
+    camera_smoothness: CameraSmoothness = field(default_factory=CameraSmoothness)
+    camera_prior: CameraPrior = field(default_factory=CameraPrior)
+    bones: Bones = field(default_factory=Bones)
+    observability: Observability = field(default_factory=Observability)
+    outliers: Outliers = field(default_factory=Outliers)
+    solver: SolverParams = field(default_factory=SolverParams)

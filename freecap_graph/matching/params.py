@@ -1,0 +1,252 @@
+"""Typed parameters of PCM (pose-aware cross-sensor matching).
+
+Defaults equal ``configs/matching/pcm.yaml``; load that file with :func:`load_pcm_params`
+(an ``InputError`` names the file and the key on a bad value). Every threshold carries its
+unit in its name. The core never sees a config dict.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Literal
+
+from freecap_graph.config import CONFIG_DIR, load_params
+
+DEFAULT_CONFIG = CONFIG_DIR / "matching" / "pcm.yaml"
+
+
+def _positive(obj, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not v > 0:
+            raise ValueError(f"{n}: must be > 0, got {v!r}")
+
+
+def _non_negative(obj, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not v >= 0:
+            raise ValueError(f"{n}: must be >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class TimingParams:
+    """Pairing of camera frames with LiDAR frames.
+
+    Attributes:
+        max_gap_s: a camera frame is paired with the two LiDAR frames around it and takes
+            their linear interpolation; where only one of them has the person, or the frame
+            lies outside the LiDAR span, the nearer LiDAR frame is used if it is at most this
+            far away, else the person has no LiDAR data at that camera frame.
+    """
+
+    max_gap_s: float = 0.06
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "max_gap_s")
+
+
+@dataclass(frozen=True)
+class KeypointParams:
+    """Which keypoints take part.
+
+    Attributes:
+        min_conf_2d: 2D keypoints below this confidence are ignored.
+        min_conf_3d: LiDAR keypoints below this confidence are ignored.
+        try_flip: also try the left/right-mirrored 2D keypoints of each camera person and
+            keep whichever reprojects better (detectors confuse left and right).
+    """
+
+    min_conf_2d: float = 0.3
+    min_conf_3d: float = 0.05
+    try_flip: bool = True
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "min_conf_2d", "min_conf_3d")
+
+
+@dataclass(frozen=True)
+class SimilarityParams:
+    """Sequence-level body-pose similarity (paper Eq. 1) and the initial matching C_init.
+
+    Attributes:
+        min_cosine: pairs whose mean cosine similarity is below this stay unmatched.
+        min_common_frames: pairs seen together in fewer camera frames stay unmatched.
+    """
+
+    min_cosine: float = 0.5
+    min_common_frames: int = 5
+
+    def __post_init__(self) -> None:
+        if not -1.0 <= self.min_cosine <= 1.0:
+            raise ValueError(f"min_cosine: must be in [-1, 1], got {self.min_cosine}")
+        _positive(self, "min_common_frames")
+
+
+@dataclass(frozen=True)
+class GateParams:
+    """Acceptance test of C_init (the paper's translation-variance gate).
+
+    The paper thresholds "the variance of M_init's translation" at delta = 100 without a
+    unit. Our cameras move, so the raw variance of the camera position measures the camera
+    motion, not the matching. We therefore take the variance of the camera centre about its
+    running median over ``window_frames`` frames (the jitter a wrong matching causes), in
+    cm^2, and read the paper's 100 as 100 cm^2 (a 10 cm standard deviation).
+
+    Attributes:
+        translation_var_cm2: C_init is accepted when the jitter variance is at most this
+            and no C_init pair fails the reprojection rejection test.
+        window_frames: running-median window (camera frames, odd).
+        enabled: False forces OptMatch on every camera.
+    """
+
+    translation_var_cm2: float = 100.0
+    window_frames: int = 15
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "translation_var_cm2")
+        if self.window_frames < 3 or self.window_frames % 2 == 0:
+            raise ValueError(f"window_frames: must be odd and >= 3, got {self.window_frames}")
+
+
+@dataclass(frozen=True)
+class PnpParams:
+    """Camera pose from 2D-3D keypoint pairs.
+
+    Attributes:
+        method: OpenCV solver for the initial pose.
+        refine_lm: refine with ``cv2.solvePnPRefineLM`` (per-frame trajectory poses only;
+            OptMatch proposals use the initial solver alone).
+        min_points: fewer valid 2D-3D correspondences give status ``too_few_points``.
+        min_pair_points: a single LiDAR-camera pair needs this many common keypoints.
+        min_spread_ratio: second over first singular value of the centred 3D points; below
+            it the points are (nearly) collinear: status ``degenerate``.
+        min_depth_m: a pose that puts the points' centroid closer than this in front of the
+            camera (or behind it) is rejected: status ``failed``.
+        frame_outlier_px: at one frame, a pair whose mean reprojection error is above this
+            is left out of that frame's pose (the worst first, while two pairs remain).
+        max_pose_rms_px: a per-frame trajectory pose with a larger RMS is marked invalid.
+    """
+
+    method: Literal["sqpnp", "epnp"] = "sqpnp"
+    refine_lm: bool = True
+    min_points: int = 6
+    min_pair_points: int = 5
+    min_spread_ratio: float = 0.02
+    min_depth_m: float = 0.3
+    frame_outlier_px: float = 40.0
+    max_pose_rms_px: float = 25.0
+
+    def __post_init__(self) -> None:
+        if self.min_points < 4:
+            raise ValueError(f"min_points: must be >= 4 (PnP), got {self.min_points}")
+        if self.min_pair_points < 4:
+            raise ValueError(f"min_pair_points: must be >= 4, got {self.min_pair_points}")
+        _non_negative(self, "min_spread_ratio", "min_depth_m")
+        _positive(self, "frame_outlier_px", "max_pose_rms_px")
+
+
+@dataclass(frozen=True)
+class OptMatchParams:
+    """Frame-level refinement (the paper's OptMatch) and the accumulator Q.
+
+    Attributes:
+        n_iter: iterations per proposal (PnP on all matched pairs, re-match).
+        lambda0: weight of the body-pose error against the reprojection error (both px).
+        stride_frames: OptMatch runs on camera frames whose index is a multiple of this.
+        body_model: body model whose mean shape is posed for the body-pose error.
+        min_vote_fraction: after the final Hungarian on Q, a pair is kept only if it won at
+            least this fraction of the OptMatch frames in which both tracks were present.
+        min_votes: ... and at least this many frames.
+    """
+
+    n_iter: int = 2
+    lambda0: float = 0.1
+    stride_frames: int = 6
+    body_model: str = "anny24"
+    min_vote_fraction: float = 0.3
+    min_votes: int = 2
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "n_iter", "lambda0")
+        _positive(self, "stride_frames", "min_votes")
+        if not 0.0 <= self.min_vote_fraction <= 1.0:
+            raise ValueError(f"min_vote_fraction: must be in [0, 1], "
+                             f"got {self.min_vote_fraction}")
+
+
+@dataclass(frozen=True)
+class RejectionParams:
+    """Dropping pairs that do not reproject (a person seen by one sensor only).
+
+    Attributes:
+        max_reproj_px: a pair whose smoothed reprojection error (median over frames of the
+            running median) exceeds this is dropped; also the per-frame cost of leaving a
+            person unmatched in OptMatch.
+        smoothing_window_frames: running-median window over a pair's per-frame errors
+            (odd), which tames the high-variance errors of single frames.
+        min_frames: a pair needs this many frames with a pose to be judged; with fewer it
+            is dropped.
+    """
+
+    max_reproj_px: float = 30.0
+    smoothing_window_frames: int = 9
+    min_frames: int = 3
+
+    def __post_init__(self) -> None:
+        _positive(self, "max_reproj_px", "min_frames")
+        if self.smoothing_window_frames < 1 or self.smoothing_window_frames % 2 == 0:
+            raise ValueError("smoothing_window_frames: must be odd and >= 1, got "
+                             f"{self.smoothing_window_frames}")
+
+
+@dataclass(frozen=True)
+class StreamingParams:
+    """Online (incremental) use.
+
+    Attributes:
+        recheck_every_frames: re-decide the associations at least this often.
+        degrade_px: an associated pair whose reprojection error stays above this ...
+        degrade_frames: ... for this many consecutive frames triggers a re-check.
+    """
+
+    recheck_every_frames: int = 30
+    degrade_px: float = 30.0
+    degrade_frames: int = 5
+
+    def __post_init__(self) -> None:
+        _positive(self, "recheck_every_frames", "degrade_px", "degrade_frames")
+
+
+@dataclass(frozen=True)
+class PcmParams:
+    """All PCM parameters (see ``configs/matching/pcm.yaml``)."""
+
+    timing: TimingParams = field(default_factory=TimingParams)
+    keypoints: KeypointParams = field(default_factory=KeypointParams)
+    similarity: SimilarityParams = field(default_factory=SimilarityParams)
+    gate: GateParams = field(default_factory=GateParams)
+    pnp: PnpParams = field(default_factory=PnpParams)
+    optmatch: OptMatchParams = field(default_factory=OptMatchParams)
+    rejection: RejectionParams = field(default_factory=RejectionParams)
+    streaming: StreamingParams = field(default_factory=StreamingParams)
+
+
+def load_pcm_params(source: str | Path | dict | None = DEFAULT_CONFIG) -> PcmParams:
+    """Load :class:`PcmParams` from a YAML file, a dict, or ``None`` (defaults).
+
+    Raises:
+        InputError: missing file, invalid YAML, unknown key, wrong type or out-of-range value.
+    """
+    return load_params(PcmParams, source)
+
+
+def params_to_dict(params) -> dict:
+    """Nested plain dict of a params dataclass (for JSON reports)."""
+    out = {}
+    for f in fields(params):
+        v = getattr(params, f.name)
+        out[f.name] = params_to_dict(v) if hasattr(v, "__dataclass_fields__") else v
+    return out
