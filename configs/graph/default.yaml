@@ -15,8 +15,11 @@ reprojection:
 joint_smoothness:
   sigma_accel_mps2: 8.0     # constant-velocity model: sigma of joint acceleration
 camera_smoothness:
-  sigma_rot_deg_per_s: 60.0 # random walk between consecutive states
+  model: constant_velocity  # constant_velocity (WnoaMotionFactorPose3) | random_walk (BetweenFactorPose3)
+  sigma_rot_deg_per_s: 60.0 # random walk: sigma per second between consecutive states
   sigma_trans_m_per_s: 2.0
+  sigma_accel_rot_deg_per_s2: 120.0  # constant velocity: acceleration noise
+  sigma_accel_trans_mps2: 4.0
 camera_prior:
   sigma_rot_deg: 30.0       # weak prior at the PCM pose: keeps every pose determinate
   sigma_trans_m: 5.0

@@ -5,7 +5,7 @@
 | reprojection | ``GenericProjectionFactorCal3_S2`` + Huber, sigma_px / confidence |
 | LiDAR keypoint | ``PriorFactorPoint3``, sigma_m from confidence, range, point count |
 | joint smoothness | constant velocity: 3-frame ``JacobianFactor`` in ``LinearContainerFactor`` |
-| camera smoothness | random walk: ``BetweenFactorPose3(x_k, x_k+1, identity)`` |
+| camera smoothness | constant velocity: ``WnoaMotionFactorPose3`` with twist states, or random walk: ``BetweenFactorPose3(x_k, x_k+1, identity)`` |
 | bone length | ``RangeFactor3`` with a per-person length |
 | weak camera prior | ``PriorFactorPose3`` at the PCM pose (keeps every pose determinate) |
 """
@@ -143,6 +143,32 @@ def add_camera_chain(graph, c: int, k_idx: np.ndarray, t_s: np.ndarray,
                                            camera_between_noise(float(t_s[b] - t_s[a]), params)))
         n += 1
     return n
+
+
+def add_camera_wnoa(graph, values: gtsam.Values, c: int, k_idx: np.ndarray, t_s: np.ndarray,
+                    wTc: np.ndarray, params: GraphParams) -> int:
+    """Constant-velocity (white-noise-on-acceleration) chain over camera c's states; inserts
+    the twist states, initialised from finite differences of ``wTc``."""
+    cs = params.camera_smoothness
+    q = np.array([math.radians(cs.sigma_accel_rot_deg_per_s2) ** 2] * 3
+                 + [cs.sigma_accel_trans_mps2 ** 2] * 3)
+    poses = [gtsam.Pose3(wTc[k]) for k in k_idx]
+    for i, k in enumerate(k_idx):
+        a, b = (i, i + 1) if i + 1 < len(k_idx) else (i - 1, i)
+        dt = float(t_s[k_idx[b]] - t_s[k_idx[a]]) if len(k_idx) > 1 else 1.0
+        xi = gtsam.Pose3.Logmap(poses[a].between(poses[b])) / dt if len(k_idx) > 1 else np.zeros(6)
+        values.insert(keys.camera_velocity_key(c, int(k)), xi)
+    # a weak prior on the first twist keeps a one-state chain determinate
+    if len(k_idx):
+        graph.add(gtsam.PriorFactorVector(keys.camera_velocity_key(c, int(k_idx[0])), np.zeros(6),
+                                          gtsam.noiseModel.Isotropic.Sigma(6, 10.0)))
+    for a, b in zip(k_idx[:-1], k_idx[1:]):
+        graph.add(gtsam.WnoaMotionFactorPose3(
+            gtsam.StateData(keys.camera_key(c, int(a)), keys.camera_velocity_key(c, int(a)),
+                            float(t_s[a])),
+            gtsam.StateData(keys.camera_key(c, int(b)), keys.camera_velocity_key(c, int(b)),
+                            float(t_s[b])), q))
+    return max(len(k_idx) - 1, 0)
 
 
 def add_camera_priors(graph, c: int, k_idx: np.ndarray, wTc: np.ndarray,

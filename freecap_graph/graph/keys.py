@@ -7,6 +7,7 @@ readably) and pack our indices into the 56 bits:
 - camera pose ``wTc(c, t)``:  char ``'x'``, index = c << 32 | t        (c < 2^16, t < 2^32)
 - joint ``wPj(p, j, t)``:     char ``'l'``, index = p << 40 | j << 32 | t (p < 2^16, j < 2^8)
 - velocity of a joint (if used): char ``'v'``, same packing as joints.
+- camera twist (constant-velocity camera model): char ``'w'``, same packing as cameras.
 
 ``t`` is a frame index on the state grid of the graph (see ``graph/timing.py``), not a
 timestamp.
@@ -24,6 +25,7 @@ _T_MASK = (1 << _T_BITS) - 1
 CAMERA_CHAR = "x"
 JOINT_CHAR = "l"
 VELOCITY_CHAR = "v"
+CAMERA_VELOCITY_CHAR = "w"
 
 
 class KeyError_(ValueError):
@@ -46,6 +48,13 @@ def camera_key(c: int, t: int) -> int:
     return _sym(CAMERA_CHAR, (c << _T_BITS) | t)
 
 
+def camera_velocity_key(c: int, t: int) -> int:
+    """Key of camera ``c``'s body-frame twist (Vector6, [omega; v]) at state frame ``t``."""
+    _check("c", c, 16)
+    _check("t", t, _T_BITS)
+    return _sym(CAMERA_VELOCITY_CHAR, (c << _T_BITS) | t)
+
+
 def joint_key(p: int, j: int, t: int) -> int:
     """Key of joint ``j`` of person ``p`` at state frame ``t``."""
     _check("p", p, 16)
@@ -62,7 +71,7 @@ def velocity_key(p: int, j: int, t: int) -> int:
 
 
 class DecodedKey(NamedTuple):
-    kind: str  # "camera" | "joint" | "velocity"
+    kind: str  # "camera" | "camera_velocity" | "joint" | "velocity"
     c: int | None
     p: int | None
     j: int | None
@@ -74,8 +83,9 @@ def decode(key: int) -> DecodedKey:
     ch = chr(key >> _CHAR_SHIFT)
     idx = key & _INDEX_MASK
     t = idx & _T_MASK
-    if ch == CAMERA_CHAR:
-        return DecodedKey("camera", idx >> _T_BITS, None, None, t)
+    if ch in (CAMERA_CHAR, CAMERA_VELOCITY_CHAR):
+        return DecodedKey("camera" if ch == CAMERA_CHAR else "camera_velocity", idx >> _T_BITS,
+                          None, None, t)
     if ch in (JOINT_CHAR, VELOCITY_CHAR):
         return DecodedKey("joint" if ch == JOINT_CHAR else "velocity", None, idx >> 40,
                           (idx >> _T_BITS) & 0xFF, t)

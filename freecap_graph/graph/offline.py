@@ -200,7 +200,10 @@ def build_graph(problem: GraphProblem, params: GraphParams,
         k_cam = np.flatnonzero(cam.active)
         for k in k_cam:
             values.insert(keys.camera_key(c, int(k)), gtsam.Pose3(wTc0[k]))
-        counts["cam_chain"] += F.add_camera_chain(graph, c, k_cam, t_s, params)
+        if params.camera_smoothness.model == "constant_velocity":
+            counts["cam_chain"] += F.add_camera_wnoa(graph, values, c, k_cam, t_s, wTc0, params)
+        else:
+            counts["cam_chain"] += F.add_camera_chain(graph, c, k_cam, t_s, params)
         counts["cam_prior"] += F.add_camera_priors(graph, c, k_cam, wTc0, params)
         for p, k_idx, uv, sig in pending:
             counts["reproj"] += F.add_reprojections(graph, c, p, k_idx, cam.smpl_idx, uv, sig,

@@ -35,8 +35,15 @@ class JointSmoothness:
 
 @dataclass(frozen=True)
 class CameraSmoothness:
+    """``random_walk``: BetweenFactorPose3(identity) with sigma = rate x dt.
+    ``constant_velocity``: WnoaMotionFactorPose3 (white noise on acceleration) with twist
+    states; sigma_accel_* are the acceleration noise densities."""
+
     sigma_rot_deg_per_s: float = 60.0
     sigma_trans_m_per_s: float = 2.0
+    model: Literal["random_walk", "constant_velocity"] = "constant_velocity"
+    sigma_accel_rot_deg_per_s2: float = 120.0
+    sigma_accel_trans_mps2: float = 4.0
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,12 @@ import numpy as np
 from gtsam.utils.numerical_derivative import numericalDerivative11
 
 
-def value_of(values: gtsam.Values, key: int, like):
-    if isinstance(like, gtsam.Pose3):
+def value_of(values: gtsam.Values, key: int):
+    """The value at ``key`` as a Pose3 or a numpy vector (Point3 / Vector)."""
+    try:
         return values.atPose3(key)
-    return values.atPoint3(key)
+    except RuntimeError:
+        return np.asarray(values.atVector(key))
 
 
 def with_value(values: gtsam.Values, key: int, x) -> gtsam.Values:
@@ -51,8 +53,8 @@ class FactorTestMixin:
         A, b = lin.jacobian()
         col = 0
         for key in f.keys():
-            x = value_of(v, key, v.atPose3(key) if _is_pose(v, key) else None)
-            d = 6 if isinstance(x, gtsam.Pose3) else 3
+            x = value_of(v, key)
+            d = 6 if isinstance(x, gtsam.Pose3) else len(x)
             H = numericalDerivative11(lambda xx: self._whitened(f, with_value(v, key, xx)), x)
             np.testing.assert_allclose(A[:, col:col + d], H, rtol=self.rtol, atol=self.atol * 10)
             col += d
@@ -67,11 +69,3 @@ class FactorTestMixin:
     def test_noise_model_dimension(self):
         f, _, v = self.make()
         assert f.noiseModel().dim() == f.dim() == len(f.unwhitenedError(v))
-
-
-def _is_pose(values, key) -> bool:
-    try:
-        values.atPose3(key)
-        return True
-    except RuntimeError:
-        return False

@@ -208,3 +208,37 @@ def test_reprojection_sigma_inflated_by_offset():
                                 1000.0, p)
     assert s[0] == pytest.approx(4.0)
     assert s[1] == pytest.approx(math.hypot(4.0, 10.0))
+
+
+class TestCameraConstantVelocity(FactorTestMixin):
+    def make(self):
+        rng = np.random.default_rng(RNG_SEED)
+        x0 = _pose(rng)
+        xi = np.array([0.1, -0.2, 0.4, 1.0, 0.2, -0.1])
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        wTc = np.stack([x0.matrix(), x0.retract(xi * 0.1).matrix()])
+        F.add_camera_wnoa(graph, values, 0, np.array([0, 1]), np.array([0.0, 0.1]), wTc,
+                          GraphParams())
+        f = graph.at(1)  # graph.at(0) is the weak twist prior
+        gt = gtsam.Values()
+        for k in (keys.camera_key(0, 0), keys.camera_key(0, 1)):
+            gt.insert(k, gtsam.Pose3(wTc[0 if k == keys.camera_key(0, 0) else 1]))
+        for k in (keys.camera_velocity_key(0, 0), keys.camera_velocity_key(0, 1)):
+            gt.insert(k, xi)
+        v = gtsam.Values()
+        for k in gt.keys():
+            try:
+                v.insert(k, gt.atPose3(k).retract(rng.normal(scale=0.05, size=6)))
+            except RuntimeError:
+                v.insert(k, gt.atVector(k) + rng.normal(scale=0.1, size=6))
+        return f, gt, v
+
+    def test_twists_initialised_from_finite_differences(self):
+        f, gt, _ = self.make()
+        rng = np.random.default_rng(RNG_SEED)
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        x0 = _pose(rng)
+        xi = np.array([0.1, -0.2, 0.4, 1.0, 0.2, -0.1])
+        wTc = np.stack([x0.matrix(), x0.retract(xi * 0.1).matrix()])
+        F.add_camera_wnoa(graph, values, 0, np.array([0, 1]), np.array([0.0, 0.1]), wTc, GraphParams())
+        np.testing.assert_allclose(values.atVector(keys.camera_velocity_key(0, 0)), xi, atol=1e-9)

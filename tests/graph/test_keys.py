@@ -13,6 +13,10 @@ def test_keys_unique_and_round_trip():
             seen.add(k)
             d = keys.decode(k)
             assert (d.kind, d.c, d.t) == ("camera", c, t)
+            kv = keys.camera_velocity_key(c, t)
+            assert kv not in seen
+            seen.add(kv)
+            assert keys.decode(kv)[:2] == ("camera_velocity", c)
     for p in (0, 1, 11, 65535):
         for j in range(24):
             for t in (0, 7, 3000):
