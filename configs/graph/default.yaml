@@ -32,7 +32,7 @@ observability:
 outliers:
   association_max_median_px: 30.0   # post-solve: drop a camera-person association above this
 solver:
-  linear_solver: multifrontal_cholesky   # multifrontal_cholesky | cholmod | pcg | sequential_cholesky
+  linear_solver: pcg        # pcg (block-Jacobi) | multifrontal_cholesky | sequential_cholesky; measured in BENCHMARKS.md
   max_iterations: 30
   relative_error_tol: 1.0e-5
   absolute_error_tol: 1.0e-5

@@ -171,11 +171,15 @@ def add_camera_wnoa(graph, values: gtsam.Values, c: int, k_idx: np.ndarray, t_s:
     return max(len(k_idx) - 1, 0)
 
 
-def add_camera_priors(graph, c: int, k_idx: np.ndarray, wTc: np.ndarray,
-                      params: GraphParams) -> int:
+def camera_prior_noise(params: GraphParams):
     cp = params.camera_prior
     r, t = math.radians(cp.sigma_rot_deg), cp.sigma_trans_m
-    m = gtsam.noiseModel.Diagonal.Sigmas(np.array([r, r, r, t, t, t]))
+    return gtsam.noiseModel.Diagonal.Sigmas(np.array([r, r, r, t, t, t]))
+
+
+def add_camera_priors(graph, c: int, k_idx: np.ndarray, wTc: np.ndarray,
+                      params: GraphParams) -> int:
+    m = camera_prior_noise(params)
     for k in k_idx:
         graph.add(gtsam.PriorFactorPose3(keys.camera_key(c, int(k)), gtsam.Pose3(wTc[k]), m))
     return len(k_idx)

@@ -71,8 +71,7 @@ class Outliers:
 
 @dataclass(frozen=True)
 class SolverParams:
-    linear_solver: Literal["multifrontal_cholesky", "cholmod", "pcg", "sequential_cholesky"] = \
-        "multifrontal_cholesky"
+    linear_solver: Literal["multifrontal_cholesky", "pcg", "sequential_cholesky"] = "pcg"
     max_iterations: int = 30
     relative_error_tol: float = 1e-5
     absolute_error_tol: float = 1e-5

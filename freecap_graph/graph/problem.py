@@ -138,17 +138,27 @@ def build_problem(lidar: LidarPeople, cameras: tuple[CameraStream, ...],
 
 
 def bone_lengths_m(problem: GraphProblem) -> np.ndarray:
-    """(P, 23) per-person bone lengths: confidence-gated median of the LiDAR keypoints.
+    """(P, 23) per-person bone lengths from the LiDAR keypoints, bias-corrected.
 
-    Bone b joins SMPL24.bones[b] = (parent, child). NaN where never observed.
+    Noise on both end points inflates a measured length: E|d + n|^2 = L^2 + 3 s^2 for
+    isotropic per-axis noise s on the difference. For a rigid bone the spread of |d| over
+    time estimates s (the radial component), so L^2 = mean(|d|^2) - 3 var(|d|), computed
+    on the frames within 3 MADs of the median. Bone b joins SMPL24.bones[b]. NaN where
+    never observed.
     """
     bones = np.asarray(SMPL24.bones)
     kp = problem.lidar_kp
     d = np.linalg.norm(kp[:, :, bones[:, 1]] - kp[:, :, bones[:, 0]], axis=-1)  # (P,K,23)
     ok = (problem.lidar_conf[:, :, bones[:, 0]] > 0.3) & (problem.lidar_conf[:, :, bones[:, 1]] > 0.3)
     d = np.where(ok & np.isfinite(d), d, np.nan)
-    with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            return np.nanmedian(d, axis=1)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(d, axis=1, keepdims=True)
+        mad = np.nanmedian(np.abs(d - med), axis=1, keepdims=True)
+        d = np.where(np.abs(d - med) <= 3 * 1.4826 * mad + 1e-9, d, np.nan)
+        mean_sq = np.nanmean(d ** 2, axis=1)
+        var = np.nanvar(d, axis=1)
+        med = med[:, 0]
+    L2 = mean_sq - 3.0 * var
+    return np.sqrt(np.maximum(L2, (0.5 * med) ** 2))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from freecap_graph.graph.offline import solve_offline
-from freecap_graph.graph.params import CameraPrior, CameraSmoothness, GraphParams
+from freecap_graph.graph.params import CameraPrior, CameraSmoothness, GraphParams, SolverParams
 from tests.graph.synthetic import make_scene
 
 
@@ -25,7 +25,9 @@ def test_noise_free_recovery_to_1e5():
     # not satisfied at ground truth; make both negligible so that the noise-free optimum
     # is ground truth to within the test tolerance. Every other factor is exact here.
     params = dataclasses.replace(GraphParams(), camera_smoothness=CameraSmoothness(sigma_accel_rot_deg_per_s2=1e6, sigma_accel_trans_mps2=1e5),
-                                 camera_prior=CameraPrior(3000.0, 500.0))
+                                 camera_prior=CameraPrior(3000.0, 500.0),
+                                 # a direct solver: PCG stops at a relative residual of 1e-3
+                                 solver=SolverParams(linear_solver="multifrontal_cholesky"))
     sol = solve_offline(scene.problem, params)
     assert np.nanmax(np.abs(sol.joints_w - scene.gt_joints)) < 1e-5
     assert _cam_err(sol, scene) < 1e-5

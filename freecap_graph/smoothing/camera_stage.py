@@ -1,0 +1,156 @@
+"""Camera stage of the online estimator, ``pnp`` variant.
+
+Per camera and LiDAR frame, the LiDAR keypoints of the people the camera sees are
+marginalised analytically (to first order): their uncertainty is folded into the pixel
+sigma, and a weighted, Huber-robust Gauss-Newton resection gives a pose *measurement*
+with its 6x6 covariance. That measurement enters a per-camera fixed-lag smoother (through
+the adapter) as a ``PriorFactorPose3`` with a full Gaussian model, next to the
+constant-velocity ``WnoaMotionFactorPose3`` chain and the weak PCM prior. Two variables
+per frame instead of one per seen joint: the smoother update stays sub-millisecond.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from freecap_graph.graph import factors as F
+from freecap_graph.graph import keys
+from freecap_graph.graph.params import GraphParams
+from freecap_graph.smoothing.adapter import FixedLagSmoother
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+@dataclass(frozen=True)
+class PoseMeasurement:
+    """A resected camera pose: wTc (4, 4), covariance (6, 6) in GTSAM's Pose3 tangent
+    ([rotation; translation], right perturbation), inlier count and RMS (px)."""
+
+    wTc: np.ndarray
+    cov: np.ndarray
+    num_points: int
+    rms_px: float
+
+
+def resect(wTc0: np.ndarray, K: np.ndarray, X: np.ndarray, uv: np.ndarray, sigma_px: np.ndarray,
+           huber_k: float = 1.345, iterations: int = 6, min_points: int = 6) -> PoseMeasurement | None:
+    """Weighted robust Gauss-Newton on the pose, from ``wTc0``. None if under-determined."""
+    ok = np.isfinite(sigma_px) & np.isfinite(uv[:, 0]) & np.isfinite(X[:, 0])
+    if ok.sum() < min_points:
+        return None
+    X, uv, s = X[ok], uv[ok], sigma_px[ok]
+    T = gtsam.Pose3(wTc0)
+    H = None
+    for _ in range(iterations):
+        R, t = T.rotation().matrix(), T.translation()
+        Xc = (X - t) @ R
+        z = Xc[:, 2]
+        if np.any(z < 0.2):
+            front = z >= 0.2
+            if front.sum() < min_points:
+                return None
+        else:
+            front = np.ones(len(z), bool)
+        zs = np.maximum(z, 0.2)
+        fx, fy = K[0, 0], K[1, 1]
+        pred = np.stack([fx * Xc[:, 0] / zs + K[0, 2], fy * Xc[:, 1] / zs + K[1, 2]], -1)
+        r = uv - pred
+        Jp = np.zeros((len(X), 2, 3))
+        Jp[:, 0, 0], Jp[:, 0, 2] = fx / zs, -fx * Xc[:, 0] / zs ** 2
+        Jp[:, 1, 1], Jp[:, 1, 2] = fy / zs, -fy * Xc[:, 1] / zs ** 2
+        # T <- T * Exp([w; v]):  dXc/dw = [Xc]x, dXc/dv = -I
+        Jx = np.concatenate([_skew(Xc), -np.broadcast_to(np.eye(3), (len(X), 3, 3))], -1)
+        J = Jp @ Jx  # (n, 2, 6)
+        e = np.linalg.norm(r, axis=-1) / s
+        w = np.where(e <= huber_k, 1.0, huber_k / np.maximum(e, 1e-9)) / s ** 2 * front
+        H = np.einsum("nai,naj,n->ij", J, J, w)
+        g = np.einsum("nai,na,n->i", J, r, w)
+        try:
+            dx = np.linalg.solve(H + 1e-9 * np.eye(6), g)
+        except np.linalg.LinAlgError:
+            return None
+        T = T.retract(dx)
+        if np.linalg.norm(dx) < 1e-7:
+            break
+    ev = np.linalg.eigvalsh(H)
+    if ev[0] <= 1e-9 * max(ev[-1], 1e-12):
+        return None
+    cov = np.linalg.inv(H)
+    rms = float(np.sqrt(np.mean(np.sum(r[front] ** 2, -1)))) if front.any() else float("inf")
+    return PoseMeasurement(T.matrix(), 0.5 * (cov + cov.T), int(front.sum()), rms)
+
+
+class CameraSmootherPnP:
+    """Per-camera fixed-lag smoother over pose + twist, fed by pose measurements."""
+
+    def __init__(self, c: int, params: GraphParams, lag_s: float, relin: float):
+        self.c, self.params, self.lag_s, self.relin = c, params, lag_s, relin
+        self.sm = FixedLagSmoother(lag_s, relin)
+        self.last_k: int | None = None
+        self.last_t: float | None = None
+        self.obs_count: dict[int, int] = {}
+
+    def _reset(self):
+        self.sm = FixedLagSmoother(self.lag_s, self.relin)
+        self.last_k = self.last_t = None
+
+    def predict(self, t: float) -> np.ndarray | None:
+        if self.last_k is None:
+            return None
+        T = self.sm.pose(keys.camera_key(self.c, self.last_k))
+        xi = self.sm.vector(keys.camera_velocity_key(self.c, self.last_k))
+        if T is None or xi is None:
+            return None
+        return gtsam.Pose3(T).retract(xi * (t - self.last_t)).matrix()
+
+    def update(self, k: int, t: float, coarse_wTc: np.ndarray | None,
+               meas: PoseMeasurement | None, reset_s: float) -> None:
+        p = self.params
+        if self.last_t is not None and (t - self.last_t > reset_s or not self.sm.contains(
+                keys.camera_key(self.c, self.last_k))):
+            self._reset()
+        xk, wk = keys.camera_key(self.c, k), keys.camera_velocity_key(self.c, k)
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        if self.last_k is None:
+            init = meas.wTc if meas is not None else coarse_wTc
+            if init is None:
+                return
+            values.insert(wk, np.zeros(6))
+            graph.add(gtsam.PriorFactorVector(wk, np.zeros(6), gtsam.noiseModel.Isotropic.Sigma(6, 10.0)))
+        else:
+            init = self.predict(t)
+            values.insert(wk, self.sm.vector(keys.camera_velocity_key(self.c, self.last_k)))
+            cs = p.camera_smoothness
+            q = np.array([math.radians(cs.sigma_accel_rot_deg_per_s2) ** 2] * 3
+                         + [cs.sigma_accel_trans_mps2 ** 2] * 3)
+            graph.add(gtsam.WnoaMotionFactorPose3(
+                gtsam.StateData(keys.camera_key(self.c, self.last_k),
+                                keys.camera_velocity_key(self.c, self.last_k), self.last_t),
+                gtsam.StateData(xk, wk, t), q))
+        values.insert(xk, gtsam.Pose3(init))
+        if coarse_wTc is not None:
+            graph.add(gtsam.PriorFactorPose3(xk, gtsam.Pose3(coarse_wTc), F.camera_prior_noise(p)))
+        if meas is not None:
+            graph.add(gtsam.PriorFactorPose3(xk, gtsam.Pose3(meas.wTc),
+                                             gtsam.noiseModel.Gaussian.Covariance(meas.cov)))
+        self.sm.update(graph, values, {xk: t, wk: t})
+        self.obs_count[k] = 0 if meas is None else meas.num_points
+        for old in [kk for kk in self.obs_count if kk < k - 200]:
+            del self.obs_count[old]
+        self.last_k, self.last_t = k, t
+
+    def pose(self, k: int) -> np.ndarray | None:
+        return self.sm.pose(keys.camera_key(self.c, k)) if k >= 0 else None
+
+    def observable(self, k: int, min_points: int) -> bool:
+        return self.obs_count.get(k, 0) >= min_points

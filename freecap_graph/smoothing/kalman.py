@@ -1,0 +1,243 @@
+"""Person stage of the online estimator: a vectorised fixed-lag Kalman smoother.
+
+Given the camera poses, people are independent, and with Point3 joints the model is
+linear except for the projection. Each joint of each person is a constant-velocity chain
+(state [position; velocity], white-noise acceleration, the continuous-time counterpart of
+the offline graph's 3-frame factor). Per LiDAR frame:
+
+- predict all chains at once;
+- update with the LiDAR keypoint (linear) and every camera keypoint (iterated EKF: the
+  projection is relinearised ``iterations`` times, with Huber IRLS weights as GTSAM's
+  robust model uses), in information form so any number of cameras folds in;
+- a Rauch-Tung-Striebel pass over the last ``lag`` frames gives the lag-end estimate.
+
+Measured against per-person iSAM2 fixed-lag smoothers in BENCHMARKS.md: same inputs,
+about two orders of magnitude less time per frame.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class KalmanParams:
+    """Attributes:
+        sigma_accel_mps2: white-noise acceleration density of a joint.
+        init_sigma_vel_mps: initial velocity uncertainty of a new track.
+        huber_k: Huber threshold in sigmas for camera keypoints.
+        iterations: iterated-EKF relinearisations of the projection.
+        max_gap_s: a track unseen this long is dropped.
+    """
+
+    sigma_accel_mps2: float = 8.0
+    init_sigma_vel_mps: float = 1.5
+    huber_k: float = 1.345
+    iterations: int = 2
+    max_gap_s: float = 1.0
+
+
+def _cv_model(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    I3 = np.eye(3)
+    F = np.block([[I3, dt * I3], [np.zeros((3, 3)), I3]])
+    Q = q * np.block([[dt ** 3 / 3 * I3, dt ** 2 / 2 * I3], [dt ** 2 / 2 * I3, dt * I3]])
+    return F, Q
+
+
+def projection_jacobian(wTc: np.ndarray, K: np.ndarray, X: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Project world points X (n, 3): returns uv (n, 2), d uv / d X (n, 2, 3), depth (n,)."""
+    R, t = wTc[:3, :3], wTc[:3, 3]
+    Xc = (X - t) @ R
+    z = Xc[:, 2]
+    zs = np.where(np.abs(z) > 1e-6, z, 1e-6)
+    fx, fy = K[0, 0], K[1, 1]
+    uv = np.stack([fx * Xc[:, 0] / zs + K[0, 2], fy * Xc[:, 1] / zs + K[1, 2]], -1)
+    Jc = np.zeros((len(X), 2, 3))
+    Jc[:, 0, 0] = fx / zs
+    Jc[:, 0, 2] = -fx * Xc[:, 0] / zs ** 2
+    Jc[:, 1, 1] = fy / zs
+    Jc[:, 1, 2] = -fy * Xc[:, 1] / zs ** 2
+    return uv, Jc @ R.T, z
+
+
+@dataclass
+class _Frame:
+    k: int
+    x_f: np.ndarray      # (S, 24, 6) filtered
+    P_f: np.ndarray      # (S, 24, 6, 6)
+    x_p: np.ndarray      # predicted into this frame
+    P_p: np.ndarray
+    F: np.ndarray        # (6, 6) transition into this frame
+    Lam_p: np.ndarray    # (S, 24, 6, 6) inverse of P_p (reused by the RTS pass)
+    reset: np.ndarray    # (S,) bool: the slot (re)started here: no smoothing across
+    alive: np.ndarray    # (S,) bool
+    slot_of: dict        # track id -> slot at this frame
+
+
+class KalmanBank:
+    """Fixed-lag smoother for every joint of every person at once (vectorised).
+
+    Tracks occupy slots; a slot's chains are predicted through frames where the track is
+    briefly missing and restart (no smoothing across) when a track is new or was gone
+    longer than ``max_gap_s``.
+    """
+
+    def __init__(self, params: KalmanParams, lag_frames: int, capacity: int = 16):
+        self.params = params
+        self.lag = max(int(lag_frames), 1)
+        self.S = capacity
+        self.hist: deque[_Frame] = deque(maxlen=self.lag + 1)
+        self.slot_of: dict[int, int] = {}
+        self.last_seen: dict[int, float] = {}
+        self.t_last: float | None = None
+
+    def _grow(self) -> None:
+        S0, S1 = self.S, self.S * 2
+
+        def pad(a, fill=0.0):
+            out = np.full((S1,) + a.shape[1:], fill, dtype=a.dtype)
+            out[:S0] = a
+            return out
+        for f in self.hist:
+            f.x_f, f.x_p = pad(f.x_f), pad(f.x_p)
+            f.P_f, f.P_p, f.Lam_p = pad(f.P_f), pad(f.P_p), pad(f.Lam_p)
+            f.reset, f.alive = pad(f.reset, True), pad(f.alive, False)
+        self.S = S1
+
+    def _vague(self, n: int, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = np.zeros((n, 6))
+        x[:, :3] = centre
+        P = np.zeros((n, 6, 6))
+        P[:, :3, :3] = np.eye(3) * 10.0 ** 2
+        P[:, 3:, 3:] = np.eye(3) * self.params.init_sigma_vel_mps ** 2
+        return x, P
+
+    def step(self, k: int, t: float, lidar: dict[int, tuple[np.ndarray, np.ndarray]],
+             cams: dict[int, list]) -> None:
+        """One LiDAR frame.
+
+        Args:
+            lidar: track id -> (z (24, 3) with NaN for missing, sigma_m (24,) with inf).
+            cams: track id -> list of (wTc (4,4), K (3,3), smpl_idx (M,), uv (M,2),
+                sigma_px (M,) with inf for unusable keypoints).
+        """
+        p = self.params
+        # retire tracks unseen for too long, admit new ones
+        for tid in [x for x, ts in self.last_seen.items() if t - ts > p.max_gap_s]:
+            self.slot_of.pop(tid)
+            self.last_seen.pop(tid)
+        reset = np.zeros(self.S, bool)
+        for tid in lidar:
+            if tid not in self.slot_of:
+                used = set(self.slot_of.values())
+                free = next((s for s in range(self.S) if s not in used), None)
+                if free is None:
+                    self._grow()
+                    reset = np.concatenate([reset, np.zeros(self.S - len(reset), bool)])
+                    free = next(s for s in range(self.S) if s not in used)
+                self.slot_of[tid] = free
+                reset[free] = True
+            self.last_seen[tid] = t
+        S = self.S
+        alive = np.zeros(S, bool)
+        alive[list(self.slot_of.values())] = True
+        if self.hist and self.t_last is not None:
+            Fm, Q = _cv_model(t - self.t_last, p.sigma_accel_mps2 ** 2)
+            last = self.hist[-1]
+            x_p = last.x_f @ Fm.T
+            P_p = Fm @ last.P_f @ Fm.T + Q
+        else:
+            Fm = np.eye(6)
+            x_p, P_p = self._vague(S * 24, np.zeros(3))
+            x_p, P_p = x_p.reshape(S, 24, 6), P_p.reshape(S, 24, 6, 6)
+            reset[:] = True
+        for tid, sl in self.slot_of.items():
+            if reset[sl]:
+                z, sg = lidar[tid]
+                ok = np.isfinite(z[:, 0]) & np.isfinite(sg)
+                centre = np.nanmean(z[ok], axis=0) if ok.any() else np.zeros(3)
+                xv, Pv = self._vague(24, centre)
+                xv[:, :3] = np.where(ok[:, None], np.nan_to_num(z), centre)
+                x_p[sl], P_p[sl] = xv, Pv
+        # information-form update: LiDAR (linear) + cameras (iterated EKF, Huber IRLS);
+        # only the slots in use are inverted
+        act = np.flatnonzero(alive)
+        Lam0 = np.zeros_like(P_p)
+        Lam0[act] = np.linalg.inv(P_p[act])
+        eta0 = np.einsum("sjab,sjb->sja", Lam0, x_p)
+        Lam_l = np.zeros((S, 24, 6, 6))
+        eta_l = np.zeros((S, 24, 6))
+        for tid, (z, sg) in lidar.items():
+            sl = self.slot_of[tid]
+            ok = np.isfinite(z[:, 0]) & np.isfinite(sg)
+            w = np.where(ok, 1.0 / np.where(ok, sg, 1.0) ** 2, 0.0)
+            Lam_l[sl, :, :3, :3] = np.eye(3) * w[:, None, None]
+            eta_l[sl, :, :3] = np.nan_to_num(z) * w[:, None]
+        # flatten camera observations: rows (slot, joint, uv, sigma, camera)
+        rows = []
+        for tid, lst in cams.items():
+            if tid not in self.slot_of or tid not in lidar:
+                continue
+            sl = self.slot_of[tid]
+            for wTc, K, smpl_idx, uv, sig in lst:
+                ok = np.isfinite(sig) & np.isfinite(uv[:, 0])
+                if ok.any():
+                    rows.append((sl, smpl_idx[ok], uv[ok], sig[ok], wTc, K))
+        x = x_p.copy()
+        n_iter = max(p.iterations, 1) if rows else 1
+        for _ in range(n_iter):
+            Lam = Lam0 + Lam_l
+            eta = eta0 + eta_l
+            for sl, j, uv, sig, wTc, K in rows:
+                uvh, H, zc = projection_jacobian(wTc, K, x[sl, j, :3])
+                r = uv - uvh
+                e = np.linalg.norm(r, axis=-1) / sig
+                w = np.where(e <= p.huber_k, 1.0, p.huber_k / np.maximum(e, 1e-9)) / sig ** 2
+                w = np.where(zc > 0.3, w, 0.0)
+                JtJ = np.einsum("nai,naj->nij", H, H) * w[:, None, None]
+                Jtr = np.einsum("nai,na->ni", H, r + np.einsum("naj,nj->na", H, x[sl, j, :3])) * w[:, None]
+                Lam[sl, j, :3, :3] += JtJ  # j are distinct within one camera
+                eta[sl, j, :3] += Jtr
+            P_f = P_p.copy()
+            P_f[act] = np.linalg.inv(Lam[act])
+            x = x_p.copy()
+            x[act] = np.einsum("sjab,sjb->sja", P_f[act], eta[act])
+        # slots without a LiDAR observation this frame are pure predictions
+        seen = np.zeros(S, bool)
+        seen[[self.slot_of[t_] for t_ in lidar]] = True
+        x = np.where(seen[:, None, None], x, x_p)
+        P_f = np.where(seen[:, None, None, None], P_f, P_p)
+        self.hist.append(_Frame(k, x, P_f, x_p, P_p, Fm, Lam0, reset, alive, dict(self.slot_of)))
+        self.t_last = t
+
+    def newest(self) -> dict[int, np.ndarray]:
+        if not self.hist:
+            return {}
+        f = self.hist[-1]
+        return {tid: f.x_f[sl, :, :3] for tid, sl in f.slot_of.items()}
+
+    def smoothed(self) -> list[tuple[int, dict[int, np.ndarray]]]:
+        """RTS means over the window, oldest first: [(k, {track id: (24, 3)}), ...].
+
+        Only the slots alive now are smoothed (the others are not output); covariances
+        are not propagated backwards (not needed for the means)."""
+        if not self.hist:
+            return []
+        hs = list(self.hist)
+        act = np.flatnonzero(hs[-1].alive)
+        xs = hs[-1].x_f[act]
+        outs = [xs]
+        for i in range(len(hs) - 2, -1, -1):
+            h, nxt = hs[i], hs[i + 1]
+            C = h.P_f[act] @ nxt.F.T @ nxt.Lam_p[act]
+            C = np.where(nxt.reset[act][:, None, None, None], 0.0, C)
+            xs = h.x_f[act] + np.einsum("sjab,sjb->sja", C, xs - nxt.x_p[act])
+            outs.append(xs)
+        outs = outs[::-1]
+        pos = {int(sl): i for i, sl in enumerate(act)}
+        return [(h.k, {tid: xs_[pos[sl], :, :3] for tid, sl in h.slot_of.items() if sl in pos})
+                for h, xs_ in zip(hs, outs)]
