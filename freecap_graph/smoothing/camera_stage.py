@@ -43,8 +43,26 @@ class PoseMeasurement:
 
 
 def resect(wTc0: np.ndarray, K: np.ndarray, X: np.ndarray, uv: np.ndarray, sigma_px: np.ndarray,
-           huber_k: float = 1.345, iterations: int = 6, min_points: int = 6) -> PoseMeasurement | None:
-    """Weighted robust Gauss-Newton on the pose, from ``wTc0``. None if under-determined."""
+           huber_k: float = 1.345, iterations: int = 6, min_points: int = 6,
+           gate_sigmas: float = 5.0) -> PoseMeasurement | None:
+    """Weighted robust Gauss-Newton on the pose, from ``wTc0``, then one pass that drops
+    points beyond ``gate_sigmas`` and re-solves. None if under-determined."""
+    m = _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points)
+    if m is None:
+        return None
+    R, t = m.wTc[:3, :3], m.wTc[:3, 3]
+    Xc = (X - t) @ R
+    z = np.maximum(Xc[:, 2], 1e-6)
+    pred = np.stack([K[0, 0] * Xc[:, 0] / z + K[0, 2], K[1, 1] * Xc[:, 1] / z + K[1, 2]], -1)
+    e = np.linalg.norm(uv - pred, axis=-1) / sigma_px
+    keep = np.isfinite(e) & (e <= gate_sigmas)
+    if keep.sum() == np.isfinite(e).sum():
+        return m
+    return _resect(m.wTc, K, X, uv, np.where(keep, sigma_px, np.inf), huber_k, iterations,
+                   min_points)
+
+
+def _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points):
     ok = np.isfinite(sigma_px) & np.isfinite(uv[:, 0]) & np.isfinite(X[:, 0])
     if ok.sum() < min_points:
         return None

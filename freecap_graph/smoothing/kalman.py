@@ -31,6 +31,9 @@ class KalmanParams:
         huber_k: Huber threshold in sigmas for camera keypoints.
         iterations: iterated-EKF relinearisations of the projection.
         max_gap_s: a track unseen this long is dropped.
+        gate_sigmas: camera keypoints whose innovation is further than this many sigmas
+            (Mahalanobis, prediction covariance included) are rejected as outliers.
+        bone_sigma_m: sigma of the bone-length pseudo-measurements.
     """
 
     sigma_accel_mps2: float = 8.0
@@ -38,6 +41,8 @@ class KalmanParams:
     huber_k: float = 1.345
     iterations: int = 2
     max_gap_s: float = 1.0
+    gate_sigmas: float = 5.0
+    bone_sigma_m: float = 0.02
 
 
 def _cv_model(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
@@ -117,7 +122,8 @@ class KalmanBank:
         return x, P
 
     def step(self, k: int, t: float, lidar: dict[int, tuple[np.ndarray, np.ndarray]],
-             cams: dict[int, list]) -> None:
+             cams: dict[int, list], bone_lengths: dict[int, np.ndarray] | None = None,
+             bones: tuple[tuple[int, int], ...] = ()) -> None:
         """One LiDAR frame.
 
         Args:
@@ -185,8 +191,18 @@ class KalmanBank:
             sl = self.slot_of[tid]
             for wTc, K, smpl_idx, uv, sig in lst:
                 ok = np.isfinite(sig) & np.isfinite(uv[:, 0])
-                if ok.any():
-                    rows.append((sl, smpl_idx[ok], uv[ok], sig[ok], wTc, K))
+                if not ok.any():
+                    continue
+                j = smpl_idx[ok]
+                # innovation gate against the prediction: S = H P H^T + sigma^2 I
+                uvh, H, zc = projection_jacobian(wTc, K, x_p[sl, j, :3])
+                Sm = H @ P_p[sl, j, :3, :3] @ np.swapaxes(H, 1, 2) + \
+                    (sig[ok] ** 2)[:, None, None] * np.eye(2)
+                r = uv[ok] - uvh
+                m2 = np.einsum("na,nab,nb->n", r, np.linalg.inv(Sm), r)
+                g = (m2 <= p.gate_sigmas ** 2) & (zc > 0.3)
+                if g.any():
+                    rows.append((sl, j[g], uv[ok][g], sig[ok][g], wTc, K))
         x = x_p.copy()
         n_iter = max(p.iterations, 1) if rows else 1
         for _ in range(n_iter):
@@ -206,6 +222,8 @@ class KalmanBank:
             P_f[act] = np.linalg.inv(Lam[act])
             x = x_p.copy()
             x[act] = np.einsum("sjab,sjb->sja", P_f[act], eta[act])
+        if bone_lengths and bones:
+            self._apply_bones(x, P_f, bone_lengths, bones)
         # slots without a LiDAR observation this frame are pure predictions
         seen = np.zeros(S, bool)
         seen[[self.slot_of[t_] for t_ in lidar]] = True
@@ -213,6 +231,62 @@ class KalmanBank:
         P_f = np.where(seen[:, None, None, None], P_f, P_p)
         self.hist.append(_Frame(k, x, P_f, x_p, P_p, Fm, Lam0, reset, alive, dict(self.slot_of)))
         self.t_last = t
+
+    def _apply_bones(self, x: np.ndarray, P: np.ndarray, lengths: dict[int, np.ndarray],
+                     bones: tuple[tuple[int, int], ...]) -> None:
+        """Bone-length pseudo-measurements on each person's filtered positions (in place).
+
+        Gauss-Newton on 72 position dims per person with the per-joint filtered covariance
+        as the prior; positions and their covariance blocks are replaced, and velocities
+        follow through each joint's position-velocity cross-covariance. Cross-joint
+        covariance created by the constraint is not kept (block-diagonal approximation).
+        """
+        tids = [t for t in lengths if t in self.slot_of and np.isfinite(lengths[t]).any()]
+        if not tids:
+            return
+        sl = np.array([self.slot_of[t] for t in tids])
+        L = np.stack([lengths[t] for t in tids])                  # (n, B)
+        a = np.array([b[0] for b in bones])
+        c = np.array([b[1] for b in bones])
+        Ppp = P[sl, :, :3, :3]                                     # (n, 24, 3, 3)
+        W = np.linalg.inv(Ppp)
+        x0 = x[sl, :, :3].copy()
+        xv = x0.copy()
+        n = len(sl)
+        w_b = np.where(np.isfinite(L), 1.0 / self.params.bone_sigma_m ** 2, 0.0)
+        Lf = np.nan_to_num(L)
+        for _ in range(2):
+            H = np.zeros((n, 72, 72))
+            g = np.zeros((n, 72))
+            for j in range(24):
+                H[:, 3 * j:3 * j + 3, 3 * j:3 * j + 3] = W[:, j]
+                g[:, 3 * j:3 * j + 3] = -np.einsum("nab,nb->na", W[:, j], xv[:, j] - x0[:, j])
+            d = xv[:, c] - xv[:, a]                                # (n, B, 3)
+            ln = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
+            u = d / ln[..., None]                                  # d|d| / d p_c
+            r = ln - Lf                                            # residual (n, B)
+            for b in range(len(bones)):
+                ia, ic = 3 * a[b], 3 * c[b]
+                uu = np.einsum("na,nb->nab", u[:, b], u[:, b]) * w_b[:, b, None, None]
+                H[:, ic:ic + 3, ic:ic + 3] += uu
+                H[:, ia:ia + 3, ia:ia + 3] += uu
+                H[:, ic:ic + 3, ia:ia + 3] -= uu
+                H[:, ia:ia + 3, ic:ic + 3] -= uu
+                gr = u[:, b] * (r[:, b] * w_b[:, b])[:, None]
+                g[:, ic:ic + 3] -= gr
+                g[:, ia:ia + 3] += gr
+            dx = np.linalg.solve(H, g[..., None])[..., 0]
+            xv = xv + dx.reshape(n, 24, 3)
+        Hinv = np.linalg.inv(H)
+        Pnew = np.stack([Hinv[:, 3 * j:3 * j + 3, 3 * j:3 * j + 3] for j in range(24)], 1)
+        # velocities: x_v += P_vp P_pp^-1 (p_new - p_old) per joint
+        Pvp = P[sl, :, 3:, :3]
+        K = Pvp @ W
+        x[sl, :, 3:] += np.einsum("njab,njb->nja", K, xv - x0)
+        x[sl, :, :3] = xv
+        P[sl, :, :3, :3] = Pnew
+        P[sl, :, 3:, :3] = Pnew @ np.swapaxes(K, -1, -2)
+        P[sl, :, :3, 3:] = np.swapaxes(P[sl, :, 3:, :3], -1, -2)
 
     def newest(self) -> dict[int, np.ndarray]:
         if not self.hist:

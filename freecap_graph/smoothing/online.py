@@ -342,8 +342,10 @@ class _KalmanStage:
     def __init__(self, params: GraphParams, online: OnlineParams):
         self.params, self.online = params, online
         kp = KalmanParams(sigma_accel_mps2=params.joint_smoothness.sigma_accel_mps2,
-                          huber_k=params.reprojection.huber_k, max_gap_s=online.lag_s)
+                          huber_k=params.reprojection.huber_k, max_gap_s=online.lag_s,
+                          bone_sigma_m=params.bones.sigma_m)
         self.bank = KalmanBank(kp, max(1, int(round(online.lag_s * online.rate_hz))))
+        self.bone_hist: dict[int, deque] = {}
 
     def step(self, k, t, lag_k, lidar, cams):
         p = self.params
@@ -360,7 +362,8 @@ class _KalmanStage:
                 sp = F.reprojection_sigma_px(kpc[:, 2], offset_m, depth, K[0, 0], p)
                 lst.append((wTc, K, smpl_idx, kpc[:, :2], np.where(ok, sp, np.inf)))
             cam_in[tid] = lst
-        self.bank.step(k, t, lid_in, cam_in)
+        lengths = self._bone_lengths(lidar) if p.bones.enabled else None
+        self.bank.step(k, t, lid_in, cam_in, lengths, _BONES)
         newest = {tid: x for tid, x in self.bank.newest().items() if tid in lidar}
         lagged = {}
         if lag_k >= 0:
@@ -369,6 +372,30 @@ class _KalmanStage:
                     lagged = d
                     break
         return newest, lagged
+
+    def _bone_lengths(self, lidar: dict[int, LidarObs]) -> dict[int, np.ndarray]:
+        """Running bias-corrected bone lengths (see graph.problem.bone_lengths_m)."""
+        a = np.array([b[0] for b in _BONES])
+        c = np.array([b[1] for b in _BONES])
+        out = {}
+        for tid, lo in lidar.items():
+            h = self.bone_hist.setdefault(tid, deque(maxlen=self.online.bone_history))
+            d = np.linalg.norm(lo.kp[c] - lo.kp[a], axis=-1)
+            ok = (lo.conf[a] > 0.3) & (lo.conf[c] > 0.3) & np.isfinite(d)
+            h.append(np.where(ok, d, np.nan))
+            if len(h) < 10:
+                continue
+            D = np.stack(h)
+            with np.errstate(all="ignore"):
+                import warnings
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    med = np.nanmedian(D, 0)
+                    L2 = np.nanmean(D ** 2, 0) - 3 * np.nanvar(D, 0)
+            out[tid] = np.sqrt(np.maximum(L2, (0.5 * med) ** 2))
+        for tid in [t for t in self.bone_hist if t not in self.bank.slot_of and t not in lidar]:
+            del self.bone_hist[tid]
+        return out
 
     def flush(self):
         out: dict[int, dict[int, np.ndarray]] = {}
