@@ -1,0 +1,11 @@
+# Pipeline configuration: each section is loaded into its stage's typed parameters.
+# A section may be a mapping (overriding that stage's defaults) or a path to a YAML file
+# relative to this file. Units are in the key names.
+graph: ../graph/default.yaml
+pcm: ../matching/pcm.yaml
+online:
+  lag_s: 1.0
+  camera_delay_frames: 2
+  camera_backend: pnp        # pnp | copies
+  person_backend: kalman     # kalman | isam2
+  workers: 2                 # processes for the isam2 person backend

@@ -1,0 +1,48 @@
+"""``freecap run SESSION --mode offline|online --out RESULT_DIR``: the whole pipeline."""
+
+from __future__ import annotations
+
+import logging
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run PCM, the factor graph and write results")
+    p.add_argument("session", help="session folder")
+    p.add_argument("--mode", choices=("offline", "online"), default="offline")
+    p.add_argument("--config", default=None, help="pipeline YAML (default configs/pipeline/default.yaml)")
+    p.add_argument("--out", required=True, help="result folder")
+    p.add_argument("--oracle", action="store_true",
+                   help="use ground-truth camera poses and associations (calibrated upper bound)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from freecap_graph.evaluation.session_eval import evaluate_result
+    from freecap_graph.io.session import read_session
+    from freecap_graph.pipeline.config import load_pipeline_params
+    from freecap_graph.pipeline.outputs import write_result
+    from freecap_graph.pipeline.stages import run_pipeline
+
+    log = logging.getLogger("freecap.run")
+    params = load_pipeline_params(args.config)
+    session = read_session(args.session, load_scans=False)
+    if args.oracle and session.ground_truth is None:
+        from freecap_graph.io.errors import InputError
+        raise InputError(args.session, "ground_truth", "--oracle needs a session with ground truth")
+    quiet = logging.getLogger().level > logging.INFO
+    bar = tqdm(desc=f"{args.mode} graph", unit="step", disable=quiet)
+    result = run_pipeline(session, args.mode, params, progress=lambda stage, n: bar.update(n),
+                          oracle=args.oracle)
+    bar.close()
+    report = None
+    if session.ground_truth is not None:
+        report = evaluate_result(result.joints, result.camera_trajectories, session.ground_truth,
+                                 session.lidar_rate_hz)
+        j = report["joints"]
+        log.info("MPJPE PS %.1f mm, PST %.1f mm; camera ATE %.1f cm", j["mpjpe_ps_mm"],
+                 j["mpjpe_pst_mm"], report.get("cam_ate_cm", float("nan")))
+    out = write_result(result, session, args.out, report)
+    log.info("wrote %s", out)
+    return 0

@@ -1,0 +1,191 @@
+"""``freecap bench graph`` and ``freecap bench online``: the factor graph against its
+baselines on the same simulated sessions (one simulation per seed, with the largest
+camera count; fewer cameras use its first C cameras)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from freecap_graph.core.types import JointEstimates, Session
+from freecap_graph.evaluation.session_eval import evaluate_camera, evaluate_joints
+from freecap_graph.graph.baselines import fuse_per_frame
+from freecap_graph.graph.offline import solve_offline
+from freecap_graph.pipeline.stages import (
+    PipelineParams, _trajectories, make_problem, oracle_inputs, oracle_params, run_matching, solve,
+)
+
+log = logging.getLogger(__name__)
+
+
+def _simulate(scene: str, persons: int, cameras: int, frames: int, seed: int) -> Session:
+    from freecap_graph.sim.params import load_scene_params
+    from freecap_graph.sim.simulate import simulate
+
+    p = load_scene_params(scene).with_overrides(persons=persons, cameras=cameras, frames=frames)
+    return simulate(p, seed)
+
+
+def _joint_metrics(session: Session, joints_w: np.ndarray, track_ids) -> dict:
+    jr = evaluate_joints(JointEstimates(session.lidar_people.timestamps_s, track_ids, joints_w),
+                         session.ground_truth, 1.0 / session.lidar_rate_hz)
+    return {"mpjpe_ps_mm": jr.mpjpe_ps_mm, "mpjpe_pst_mm": jr.mpjpe_pst_mm,
+            "accel_err": jr.accel_err_mps2, "coverage": jr.coverage}
+
+
+def _cam_metrics(session: Session, trajs: dict) -> dict:
+    gt = session.ground_truth
+    reps = [evaluate_camera(t, gt.camera_wTc[cid], cid) for cid, t in trajs.items()]
+    reps = [r for r in reps if np.isfinite(r.trans_median_cm)]
+    if not reps:
+        return {"cam_ate_cm": float("nan"), "cam_rot_deg": float("nan")}
+    return {"cam_ate_cm": float(np.median([r.trans_median_cm for r in reps])),
+            "cam_rot_deg": float(np.median([r.rot_median_deg for r in reps]))}
+
+
+def bench_graph_session(session: Session, cameras: list[int], params: PipelineParams,
+                        online: bool = True) -> dict:
+    """All methods on one session. Returns method name -> metrics."""
+    out: dict[str, dict] = {}
+    K = len(session.lidar_people.timestamps_s)
+    lp = session.lidar_people
+    out["lidar_frontend"] = {**_joint_metrics(session, lp.keypoints_w, lp.track_ids),
+                             "cam_ate_cm": float("nan"), "cam_rot_deg": float("nan"), "ms_per_frame": 0.0}
+    assoc, traj, offs, _ = run_matching(session, params.pcm)
+    # (a') the same graph with no camera
+    prob0 = make_problem(session, assoc, traj, offs, params.graph, cameras=())
+    t0 = time.perf_counter()
+    sol0 = solve_offline(prob0, params.graph)
+    out["lidar_graph"] = {**_joint_metrics(session, sol0.joints_w, prob0.track_ids),
+                          "cam_ate_cm": float("nan"), "cam_rot_deg": float("nan"),
+                          "ms_per_frame": (time.perf_counter() - t0) / K * 1e3}
+    all_ids = [c.camera_id for c in session.cameras]
+    o_assoc, o_traj, o_offs = oracle_inputs(session)
+    for C in cameras:
+        ids = tuple(all_ids[:C])
+        prob = make_problem(session, assoc, traj, offs, params.graph, cameras=ids)
+        t0 = time.perf_counter()
+        fused = fuse_per_frame(prob, params.graph)
+        ms = (time.perf_counter() - t0) / K * 1e3
+        pcm_traj = {cid: traj[cid] for cid in ids}
+        out[f"pcm_c{C}"] = {**_joint_metrics(session, fused, prob.track_ids),
+                            **_cam_metrics(session, pcm_traj), "ms_per_frame": ms}
+        modes = ["offline"] + (["online"] if online else [])
+        for mode in modes:
+            t0 = time.perf_counter()
+            j, _, at_cam, _, lat, stats = solve(session, prob, mode, params, offs)
+            ms = (time.perf_counter() - t0) / K * 1e3
+            out[f"{mode}_c{C}"] = {**_joint_metrics(session, j.joints_w, j.track_ids),
+                                   **_cam_metrics(session, at_cam), "ms_per_frame": ms}
+            if lat is not None:
+                out[f"{mode}_c{C}"].update(p50_ms=float(np.percentile(lat, 50)),
+                                           p99_ms=float(np.percentile(lat, 99)))
+        oprob = make_problem(session, o_assoc, o_traj, o_offs, oracle_params(params.graph), cameras=ids)
+        t0 = time.perf_counter()
+        osol = solve_offline(oprob, oracle_params(params.graph))
+        ms = (time.perf_counter() - t0) / K * 1e3
+        o_cam, _ = _trajectories(session, oprob, ids, osol.camera_wTc, osol.camera_valid, o_offs)
+        out[f"oracle_c{C}"] = {**_joint_metrics(session, osol.joints_w, oprob.track_ids),
+                               **_cam_metrics(session, o_cam), "ms_per_frame": ms}
+    return out
+
+
+def _mean_dicts(ds: list[dict]) -> dict:
+    keys = sorted({k for d in ds for k in d})
+    return {k: float(np.nanmean([d.get(k, np.nan) for d in ds])) for k in keys}
+
+
+def run_graph_benchmark(scene: str, persons: int, cameras: list[int], frames: int,
+                        seeds: list[int], params: PipelineParams = PipelineParams(),
+                        online: bool = True, scaling: bool = True, progress=None) -> dict:
+    per_seed = []
+    for s in seeds:
+        t0 = time.perf_counter()
+        session = _simulate(scene, persons, max(cameras), frames, s)
+        sim_s = time.perf_counter() - t0
+        r = bench_graph_session(session, cameras, params, online)
+        per_seed.append(r)
+        log.info("seed %d done (sim %.1f s)", s, sim_s)
+        if progress:
+            progress(1)
+    methods = {m: _mean_dicts([r[m] for r in per_seed if m in r]) for m in per_seed[0]}
+    out = {"scene": scene, "persons": persons, "cameras": cameras, "frames": frames,
+           "seeds": seeds, "methods": methods, "per_seed": per_seed}
+    if scaling:
+        out["scaling"] = offline_scaling(scene, persons, max(cameras), frames, seeds[0])
+    return out
+
+
+def offline_scaling(scene: str, persons: int, cameras: int, frames: int, seed: int,
+                    factors=(1, 2, 4)) -> list[dict]:
+    """Offline solve time and peak memory at 1x, 2x, 4x session length, each measured in
+    a fresh subprocess (peak RSS of that process)."""
+    rows = []
+    for f in factors:
+        code = (
+            "import json,time,resource\n"
+            "from freecap_graph.graph.bench import _simulate\n"
+            "from freecap_graph.pipeline.stages import PipelineParams, run_matching, make_problem\n"
+            "from freecap_graph.graph.offline import solve_offline\n"
+            f"s=_simulate({scene!r},{persons},{cameras},{frames * f},{seed})\n"
+            "p=PipelineParams()\n"
+            "a,t,o,_=run_matching(s,p.pcm)\n"
+            "pr=make_problem(s,a,t,o,p.graph)\n"
+            "r0=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+            "t0=time.perf_counter(); sol=solve_offline(pr,p.graph); dt=time.perf_counter()-t0\n"
+            "print(json.dumps({'frames':%d,'offline_s':dt,'peak_rss_mb':resource.getrusage(resource.RUSAGE_SELF).ru_maxrss/1024,"
+            "'rss_before_solve_mb':r0/1024,'variables':sol.stats['variables']}))\n" % (frames * f))
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        if r.returncode != 0:
+            rows.append({"frames": frames * f, "error": r.stderr.strip().splitlines()[-1][:300]})
+        else:
+            rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    return rows
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def run_online_benchmark(scene: str, persons: int, cameras: list[int], frames: int,
+                         seeds: list[int], params: PipelineParams = PipelineParams()) -> dict:
+    """Online (fixed-lag) vs offline smoothing on the same sessions."""
+    rows = []
+    for s in seeds:
+        session = _simulate(scene, persons, max(cameras), frames, s)
+        assoc, traj, offs, _ = run_matching(session, params.pcm)
+        for C in cameras:
+            ids = tuple(c.camera_id for c in session.cameras[:C])
+            prob = make_problem(session, assoc, traj, offs, params.graph, cameras=ids)
+            t0 = time.perf_counter()
+            j_on, j_new, cam_on, _, lat, st = solve(session, prob, "online", params, offs)
+            wall = time.perf_counter() - t0
+            j_off, _, cam_off, _, _, _ = solve(session, prob, "offline", params, offs)
+            rows.append({
+                "seed": s, "cameras": C,
+                "online": {"realtime_factor": session.duration_s / wall,
+                           "p50_ms": float(np.percentile(lat, 50)),
+                           "p95_ms": float(np.percentile(lat, 95)),
+                           "p99_ms": float(np.percentile(lat, 99)),
+                           "peak_rss_mb": peak_rss_mb(),
+                           **{k: v for k, v in _joint_metrics(session, j_on.joints_w, j_on.track_ids).items()},
+                           "mpjpe_ps_newest_mm": _joint_metrics(session, j_new.joints_w, j_new.track_ids)["mpjpe_ps_mm"],
+                           **_cam_metrics(session, cam_on)},
+                "offline": {**_joint_metrics(session, j_off.joints_w, j_off.track_ids),
+                            **_cam_metrics(session, cam_off)},
+            })
+    by_c = {}
+    for C in cameras:
+        rs = [r for r in rows if r["cameras"] == C]
+        by_c[f"c{C}"] = {"online": _mean_dicts([r["online"] for r in rs]),
+                         "offline": _mean_dicts([r["offline"] for r in rs])}
+    top = by_c[f"c{max(cameras)}"]
+    return {"scene": scene, "persons": persons, "frames": frames, "seeds": seeds,
+            "online": top["online"], "offline": top["offline"], "by_cameras": by_c, "rows": rows}

@@ -1,0 +1,50 @@
+"""Loading a pipeline YAML (``configs/pipeline/*.yaml``) into ``PipelineParams``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from freecap_graph.config import CONFIG_DIR, load_params
+from freecap_graph.graph.params import GraphParams
+from freecap_graph.io.errors import InputError
+from freecap_graph.pipeline.stages import PipelineParams
+from freecap_graph.smoothing.online import OnlineParams
+
+DEFAULT_PIPELINE = CONFIG_DIR / "pipeline" / "default.yaml"
+
+
+def _section(cls, value, base: Path, name: str, path: Path):
+    if value is None:
+        return cls()
+    if isinstance(value, str):
+        sub = (base / value).resolve()
+        return load_params(cls, sub)
+    if isinstance(value, dict):
+        try:
+            return load_params(cls, value)
+        except InputError as e:
+            raise InputError(path, f"{name}.{e.field}", e.reason) from None
+    raise InputError(path, name, f"expected a mapping or a file path, got {type(value).__name__}")
+
+
+def load_pipeline_params(path: str | Path | None = None) -> PipelineParams:
+    path = Path(path) if path is not None else DEFAULT_PIPELINE
+    if not path.is_file():
+        raise InputError(path, "config", "file not found")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise InputError(path, "yaml", f"not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise InputError(path, "<root>", "top level must be a mapping")
+    unknown = sorted(set(data) - {"graph", "online", "pcm"})
+    if unknown:
+        raise InputError(path, unknown[0], "unknown section (known: graph, online, pcm)")
+    from freecap_graph.matching.params import PcmParams
+
+    base = path.parent
+    return PipelineParams(graph=_section(GraphParams, data.get("graph"), base, "graph", path),
+                          online=_section(OnlineParams, data.get("online"), base, "online", path),
+                          pcm=_section(PcmParams, data.get("pcm"), base, "pcm", path))

@@ -1,0 +1,142 @@
+"""Writing a run's results in the formats the field uses (atomically).
+
+RESULT_DIR/
+  people/track_<id>/joints.npz     timestamps_s (K,), joints_w (K,24,3) m, valid (K,)
+                                   [+ joints_newest_w online], joint_sigma_m (K,24) if known
+  people/track_<id>/amass.npz      AMASS-style SMPL parameters (when the SMPL solver ran)
+  cameras/<id>.tum                 TUM trajectory: timestamp tx ty tz qx qy qz qw (valid frames,
+                                   LiDAR clock), readable by evo
+  cameras/<id>_all.npz             every camera frame: timestamps_s (camera clock), wTc, valid
+  associations.json                per camera: LiDAR track <-> camera track, cost, confidence
+  uncertainty.npz                  per-joint marginal sigma (m), when computed
+  report.json / report.md          metrics (when the session has ground truth) and timings
+  result.json                      manifest of the above; written last (a run is complete
+                                   only when it exists)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from freecap_graph.core.types import CameraTrajectory
+from freecap_graph.io.atomic import atomic_savez, atomic_write_text
+
+RESULT_MANIFEST = "result.json"
+RESULT_FORMAT = "freecap-result"
+RESULT_VERSION = 1
+
+
+def tum_lines(timestamps_s: np.ndarray, wTc: np.ndarray, valid: np.ndarray) -> str:
+    """TUM format text: one ``timestamp tx ty tz qx qy qz qw`` line per valid pose."""
+    q = Rotation.from_matrix(wTc[:, :3, :3]).as_quat()  # x, y, z, w
+    rows = []
+    for i in np.flatnonzero(valid):
+        t = wTc[i, :3, 3]
+        rows.append(f"{timestamps_s[i]:.6f} {t[0]:.6f} {t[1]:.6f} {t[2]:.6f} "
+                    f"{q[i, 0]:.9f} {q[i, 1]:.9f} {q[i, 2]:.9f} {q[i, 3]:.9f}")
+    return "\n".join(rows) + ("\n" if rows else "")
+
+
+def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Parse a TUM file: (timestamps (N,), wTc (N, 4, 4))."""
+    data = np.loadtxt(path, ndmin=2)
+    T = np.tile(np.eye(4), (len(data), 1, 1))
+    T[:, :3, 3] = data[:, 1:4]
+    T[:, :3, :3] = Rotation.from_quat(data[:, 4:8]).as_matrix()
+    return data[:, 0], T
+
+
+def write_result(result, session, out_dir: str | Path, report: dict | None = None,
+                 smpl_fits: dict | None = None, uncertainty: dict | None = None) -> Path:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    J = result.joints
+    for p, tid in enumerate(J.track_ids):
+        arrays = {"timestamps_s": J.timestamps_s, "joints_w": J.joints_w[p],
+                  "valid": np.isfinite(J.joints_w[p]).all((-1, -2))}
+        if result.joints_newest is not None:
+            arrays["joints_newest_w"] = result.joints_newest.joints_w[p]
+        if uncertainty is not None and int(tid) in uncertainty:
+            arrays["joint_sigma_m"] = uncertainty[int(tid)]
+        rel = f"people/track_{int(tid)}/joints.npz"
+        atomic_savez(out / rel, **arrays)
+        files.append(rel)
+        if smpl_fits and int(tid) in smpl_fits:
+            rel = f"people/track_{int(tid)}/amass.npz"
+            atomic_savez(out / rel, **smpl_fits[int(tid)])
+            files.append(rel)
+    for cid, traj in result.camera_trajectories.items():
+        off = result.time_offsets_s.get(cid, 0.0)
+        rel = f"cameras/{cid}.tum"
+        atomic_write_text(out / rel, tum_lines(traj.timestamps_s + off, traj.wTc, traj.valid))
+        files.append(rel)
+        rel = f"cameras/{cid}_all.npz"
+        atomic_savez(out / rel, timestamps_s=traj.timestamps_s, wTc=traj.wTc, valid=traj.valid,
+                     time_offset_s=np.float64(off))
+        files.append(rel)
+    assoc = {cid: [{"lidar_track": int(a.lidar_track), "camera_track": int(a.camera_track),
+                    "cost": float(a.cost), "confidence": float(a.confidence)} for a in lst]
+             for cid, lst in result.associations.items()}
+    atomic_write_text(out / "associations.json", json.dumps(assoc, indent=2))
+    files.append("associations.json")
+    if uncertainty is not None:
+        atomic_savez(out / "uncertainty.npz", track_ids=J.track_ids,
+                     joint_sigma_m=np.stack([uncertainty.get(int(t), np.full(J.joints_w.shape[1:3], np.nan))
+                                             for t in J.track_ids]) if len(J.track_ids) else np.zeros((0, 0, 24)))
+        files.append("uncertainty.npz")
+    if result.latency_ms is not None:
+        atomic_savez(out / "latency.npz", latency_ms=result.latency_ms)
+        files.append("latency.npz")
+    rep = {"session": session.name, "mode": result.mode, "timings_s": result.timings_s,
+           "graph_stats": _jsonable(result.graph_stats)}
+    if report:
+        rep["metrics"] = report
+    atomic_write_text(out / "report.json", json.dumps(_jsonable(rep), indent=2))
+    atomic_write_text(out / "report.md", report_markdown(rep))
+    files += ["report.json", "report.md"]
+    manifest = {"format": RESULT_FORMAT, "version": RESULT_VERSION, "session": session.name,
+                "mode": result.mode, "files": files}
+    atomic_write_text(out / RESULT_MANIFEST, json.dumps(manifest, indent=2))
+    return out
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return None if not np.isfinite(x) else float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    return x
+
+
+def report_markdown(rep: dict) -> str:
+    lines = [f"# freecap-graph report: {rep['session']} ({rep['mode']})", ""]
+    m = rep.get("metrics")
+    if m:
+        j = m.get("joints", {})
+        lines += ["## Joints", "", "| metric | value |", "|---|---|"]
+        for k in ("mpjpe_ps_mm", "mpjpe_pst_mm", "accel_err_mps2", "coverage", "false_tracks"):
+            if k in j:
+                v = j[k]
+                lines.append(f"| {k} | {v:.2f} |" if isinstance(v, float) else f"| {k} | {v} |")
+        cams = m.get("cameras", {})
+        if cams:
+            lines += ["", "## Cameras", "", "| camera | trans median (cm) | rot median (deg) | valid |",
+                      "|---|---|---|---|"]
+            for cid, c in cams.items():
+                lines.append(f"| {cid} | {c['trans_median_cm']:.1f} | {c['rot_median_deg']:.2f} | "
+                             f"{c['valid_fraction']:.0%} |")
+    lines += ["", "## Timings", "", "| stage | seconds |", "|---|---|"]
+    for k, v in rep.get("timings_s", {}).items():
+        lines.append(f"| {k} | {v:.2f} |")
+    return "\n".join(lines) + "\n"

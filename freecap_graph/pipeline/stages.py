@@ -1,0 +1,179 @@
+"""The pipeline's stages as pure functions over typed data (no files, no printing).
+
+session -> PCM (per camera) -> graph problem -> offline smoothing or online estimation ->
+camera trajectories at camera frames (-> SMPL solver, where available).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from freecap_graph.core.types import Association, CameraTrajectory, JointEstimates, Session
+from freecap_graph.graph.offline import GraphSolution, solve_offline
+from freecap_graph.graph.params import CameraPrior, GraphParams
+from freecap_graph.graph.problem import GraphProblem, build_problem
+from freecap_graph.graph.timing import interpolate_poses
+from freecap_graph.smoothing.online import OnlineParams, frames_from_problem, run_online
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["offline", "online"]
+
+
+@dataclass(frozen=True)
+class PipelineParams:
+    """Typed parameters of every stage (each loaded from its own YAML at the edge)."""
+
+    graph: GraphParams = field(default_factory=GraphParams)
+    online: OnlineParams = field(default_factory=OnlineParams)
+    pcm: object | None = None  # matching.params.PcmParams; None = its defaults
+
+
+@dataclass(frozen=True)
+class PipelineResult:
+    """Everything a run produces.
+
+    Attributes:
+        mode: offline or online.
+        joints: refined joints at LiDAR times (online: at the end of the lag).
+        joints_newest: online only, the newest-frame estimates.
+        camera_trajectories: camera id -> poses at the camera's own frames (camera clock).
+        camera_states: camera id -> poses on the LiDAR state grid.
+        associations: camera id -> LiDAR/camera track pairs used.
+        time_offsets_s: camera id -> clock offset added to camera stamps (from PCM).
+        latency_ms: online only, (K,) update time per LiDAR frame.
+        timings_s: stage -> wall time.
+        graph_stats: solver statistics.
+    """
+
+    mode: str
+    joints: JointEstimates
+    joints_newest: JointEstimates | None
+    camera_trajectories: dict[str, CameraTrajectory]
+    camera_states: dict[str, CameraTrajectory]
+    associations: dict[str, tuple[Association, ...]]
+    time_offsets_s: dict[str, float]
+    latency_ms: np.ndarray | None
+    timings_s: dict[str, float]
+    graph_stats: dict
+
+
+def run_matching(session: Session, pcm_params=None):
+    """PCM for every camera: (associations, coarse trajectories, time offsets, results)."""
+    from freecap_graph.matching.pcm import run_pcm_session
+
+    res = run_pcm_session(session, pcm_params)
+    assoc = {cid: r.associations for cid, r in res.items()}
+    traj = {cid: _nan_safe(r.trajectory) for cid, r in res.items()}
+    offs = {cid: float(r.time_offset_s) for cid, r in res.items()}
+    return assoc, traj, offs, res
+
+
+def _nan_safe(traj: CameraTrajectory) -> CameraTrajectory:
+    bad = ~np.isfinite(traj.wTc).all((-1, -2))
+    if not bad.any():
+        return traj
+    wTc = traj.wTc.copy()
+    wTc[bad] = np.eye(4)
+    return CameraTrajectory(traj.timestamps_s, wTc, traj.valid & ~bad)
+
+
+def oracle_inputs(session: Session):
+    """Ground-truth associations and camera poses: the calibrated upper bound's inputs."""
+    gt = session.ground_truth
+    if gt is None:
+        raise ValueError("oracle inputs need a session with ground truth")
+    assoc, traj, offs = {}, {}, {}
+    lt = {int(t): int(gt.lidar_track_person[i]) for i, t in enumerate(session.lidar_people.track_ids)}
+    for cam in session.cameras:
+        cid = cam.camera_id
+        ct = gt.camera_track_person.get(cid, np.zeros(0, np.int64))
+        pairs = []
+        for m, tc in enumerate(cam.people.track_ids):
+            pid = int(ct[m]) if m < len(ct) else -1
+            if pid < 0:
+                continue
+            for tl, pl in lt.items():
+                if pl == pid:
+                    pairs.append(Association(tl, int(tc), 0.0, 1.0))
+        assoc[cid] = tuple(pairs)
+        t_true = gt.camera_times_s[cid]
+        offs[cid] = float(np.mean(t_true - cam.people.timestamps_s))
+        traj[cid] = CameraTrajectory(cam.people.timestamps_s.copy(), gt.camera_wTc[cid].copy(),
+                                     np.ones(len(t_true), bool))
+    return assoc, traj, offs
+
+
+def make_problem(session: Session, assoc, traj, offs, params: GraphParams,
+                 cameras: tuple[str, ...] | None = None) -> GraphProblem:
+    cams = tuple(c for c in session.cameras if cameras is None or c.camera_id in cameras)
+    return build_problem(session.lidar_people, cams, assoc, traj,
+                         params.reprojection.max_interp_gap_s, offs)
+
+
+def oracle_params(params: GraphParams) -> GraphParams:
+    """Camera poses pinned to ground truth (a calibrated rig)."""
+    return dataclasses.replace(params, camera_prior=CameraPrior(sigma_rot_deg=1e-3, sigma_trans_m=1e-4))
+
+
+def _trajectories(session: Session, problem: GraphProblem, camera_ids, wTc_states, valid_states,
+                  offs) -> tuple[dict, dict]:
+    at_cam, at_states = {}, {}
+    dt = float(np.median(np.diff(problem.timestamps_s))) if problem.num_states > 1 else 0.1
+    for c, cid in enumerate(camera_ids):
+        cam = session.camera(cid)
+        t_cam = cam.people.timestamps_s + offs.get(cid, 0.0)
+        T, v = interpolate_poses(problem.timestamps_s, wTc_states[c], valid_states[c], t_cam,
+                                 max_gap_s=0.6 * dt)
+        at_cam[cid] = CameraTrajectory(cam.people.timestamps_s.copy(), T, v)
+        at_states[cid] = CameraTrajectory(problem.timestamps_s.copy(), wTc_states[c], valid_states[c])
+    return at_cam, at_states
+
+
+def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineParams,
+          offs: dict[str, float], progress: Callable[[int], None] | None = None
+          ) -> tuple[JointEstimates, JointEstimates | None, dict, dict, np.ndarray | None, dict]:
+    """Run the graph in ``mode`` on an assembled problem."""
+    cids = tuple(c.camera_id for c in problem.cameras)
+    if mode == "offline":
+        sol: GraphSolution = solve_offline(problem, params.graph,
+                                           progress=(lambda it, e: progress(1)) if progress else None)
+        joints = JointEstimates(problem.timestamps_s, problem.track_ids, sol.joints_w)
+        at_cam, at_states = _trajectories(session, problem, cids, sol.camera_wTc, sol.camera_valid, offs)
+        return joints, None, at_cam, at_states, None, dict(sol.stats)
+    online = dataclasses.replace(params.online, rate_hz=session.lidar_rate_hz)
+    res = run_online(frames_from_problem(problem), problem.timestamps_s, problem.track_ids, cids,
+                     params.graph, online, progress=progress)
+    joints = JointEstimates(problem.timestamps_s, problem.track_ids, res.joints_w)
+    newest = JointEstimates(problem.timestamps_s, problem.track_ids, res.joints_newest_w)
+    at_cam, at_states = _trajectories(session, problem, cids, res.camera_wTc, res.camera_valid, offs)
+    return joints, newest, at_cam, at_states, res.latency_ms, dict(res.stats)
+
+
+def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParams = PipelineParams(),
+                 progress: Callable[[str, int], None] | None = None,
+                 oracle: bool = False) -> PipelineResult:
+    """The whole backend on one session. ``oracle`` replaces PCM by ground truth."""
+    timings = {}
+    t0 = time.perf_counter()
+    if oracle:
+        assoc, traj, offs = oracle_inputs(session)
+        gparams = oracle_params(params.graph)
+    else:
+        assoc, traj, offs, _ = run_matching(session, params.pcm)
+        gparams = params.graph
+    timings["matching_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    problem = make_problem(session, assoc, traj, offs, gparams)
+    p = dataclasses.replace(params, graph=gparams)
+    joints, newest, at_cam, at_states, lat, stats = solve(
+        session, problem, mode, p, offs, (lambda n: progress("graph", n)) if progress else None)
+    timings["graph_s"] = time.perf_counter() - t1
+    return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs, lat, timings, stats)
