@@ -19,7 +19,8 @@ from freecap_graph.evaluation.session_eval import evaluate_camera, evaluate_join
 from freecap_graph.graph.baselines import fuse_per_frame
 from freecap_graph.graph.offline import solve_offline
 from freecap_graph.pipeline.stages import (
-    PipelineParams, _trajectories, make_problem, oracle_inputs, oracle_params, run_matching, solve,
+    PipelineParams, _trajectories, make_problem, oracle_inputs, oracle_params, run_matching,
+    run_pipeline, solve,
 )
 
 log = logging.getLogger(__name__)
@@ -77,16 +78,20 @@ def bench_graph_session(session: Session, cameras: list[int], params: PipelinePa
         pcm_traj = {cid: traj[cid] for cid in ids}
         out[f"pcm_c{C}"] = {**_joint_metrics(session, fused, prob.track_ids),
                             **_cam_metrics(session, pcm_traj), "ms_per_frame": ms}
-        modes = ["offline"] + (["online"] if online else [])
-        for mode in modes:
+        t0 = time.perf_counter()
+        j, _, at_cam, _, _, stats = solve(session, prob, "offline", params, offs)
+        ms = (time.perf_counter() - t0) / K * 1e3
+        out[f"offline_c{C}"] = {**_joint_metrics(session, j.joints_w, j.track_ids),
+                                **_cam_metrics(session, at_cam), "ms_per_frame": ms}
+        if online:
+            sub = dataclasses.replace(session, cameras=session.cameras[:C])
             t0 = time.perf_counter()
-            j, _, at_cam, _, lat, stats = solve(session, prob, mode, params, offs)
+            r = run_pipeline(sub, "online", params)
             ms = (time.perf_counter() - t0) / K * 1e3
-            out[f"{mode}_c{C}"] = {**_joint_metrics(session, j.joints_w, j.track_ids),
-                                   **_cam_metrics(session, at_cam), "ms_per_frame": ms}
-            if lat is not None:
-                out[f"{mode}_c{C}"].update(p50_ms=float(np.percentile(lat, 50)),
-                                           p99_ms=float(np.percentile(lat, 99)))
+            out[f"online_c{C}"] = {**_joint_metrics(session, r.joints.joints_w, r.joints.track_ids),
+                                   **_cam_metrics(session, r.camera_trajectories), "ms_per_frame": ms,
+                                   "p50_ms": float(np.percentile(r.latency_ms, 50)),
+                                   "p99_ms": float(np.percentile(r.latency_ms, 99))}
         oprob = make_problem(session, o_assoc, o_traj, o_offs, oracle_params(params.graph), cameras=ids)
         t0 = time.perf_counter()
         osol = solve_offline(oprob, oracle_params(params.graph))
@@ -156,30 +161,35 @@ def peak_rss_mb() -> float:
 
 def run_online_benchmark(scene: str, persons: int, cameras: list[int], frames: int,
                          seeds: list[int], params: PipelineParams = PipelineParams()) -> dict:
-    """Online (fixed-lag) vs offline smoothing on the same sessions."""
+    """Online (streaming PCM + fixed-lag estimator) vs offline smoothing, same sessions."""
     rows = []
     for s in seeds:
         session = _simulate(scene, persons, max(cameras), frames, s)
-        assoc, traj, offs, _ = run_matching(session, params.pcm)
         for C in cameras:
-            ids = tuple(c.camera_id for c in session.cameras[:C])
-            prob = make_problem(session, assoc, traj, offs, params.graph, cameras=ids)
+            sub = dataclasses.replace(session, cameras=session.cameras[:C])
+            rss0 = peak_rss_mb()
             t0 = time.perf_counter()
-            j_on, j_new, cam_on, _, lat, st = solve(session, prob, "online", params, offs)
+            on = run_pipeline(sub, "online", params)
             wall = time.perf_counter() - t0
-            j_off, _, cam_off, _, _, _ = solve(session, prob, "offline", params, offs)
+            off = run_pipeline(sub, "offline", params)
+            lat = on.latency_ms
+            m_on = _joint_metrics(session, on.joints.joints_w, on.joints.track_ids)
+            m_new = _joint_metrics(session, on.joints_newest.joints_w, on.joints.track_ids)
             rows.append({
                 "seed": s, "cameras": C,
                 "online": {"realtime_factor": session.duration_s / wall,
                            "p50_ms": float(np.percentile(lat, 50)),
                            "p95_ms": float(np.percentile(lat, 95)),
                            "p99_ms": float(np.percentile(lat, 99)),
-                           "peak_rss_mb": peak_rss_mb(),
-                           **{k: v for k, v in _joint_metrics(session, j_on.joints_w, j_on.track_ids).items()},
-                           "mpjpe_ps_newest_mm": _joint_metrics(session, j_new.joints_w, j_new.track_ids)["mpjpe_ps_mm"],
-                           **_cam_metrics(session, cam_on)},
-                "offline": {**_joint_metrics(session, j_off.joints_w, j_off.track_ids),
-                            **_cam_metrics(session, cam_off)},
+                           "peak_rss_mb": peak_rss_mb(), "rss_before_mb": rss0,
+                           **m_on,
+                           "mpjpe_ps_newest_mm": m_new["mpjpe_ps_mm"],
+                           "mpjpe_pst_newest_mm": m_new["mpjpe_pst_mm"],
+                           **_cam_metrics(session, on.camera_trajectories),
+                           "late_camera_frames": on.graph_stats.get("late_camera_frames", 0)},
+                "offline": {**_joint_metrics(session, off.joints.joints_w, off.joints.track_ids),
+                            **_cam_metrics(session, off.camera_trajectories),
+                            "seconds": off.timings_s.get("graph_s", float("nan"))},
             })
     by_c = {}
     for C in cameras:

@@ -123,10 +123,13 @@ def oracle_params(params: GraphParams) -> GraphParams:
     return dataclasses.replace(params, camera_prior=CameraPrior(sigma_rot_deg=1e-3, sigma_trans_m=1e-4))
 
 
-def _trajectories(session: Session, problem: GraphProblem, camera_ids, wTc_states, valid_states,
+def _trajectories(session: Session, problem, camera_ids, wTc_states, valid_states,
                   offs) -> tuple[dict, dict]:
+    """Camera poses at the camera's own frames (interpolated) and on the state grid.
+    ``problem`` only needs ``timestamps_s``."""
     at_cam, at_states = {}, {}
-    dt = float(np.median(np.diff(problem.timestamps_s))) if problem.num_states > 1 else 0.1
+    t_grid = problem.timestamps_s
+    dt = float(np.median(np.diff(t_grid))) if len(t_grid) > 1 else 0.1
     for c, cid in enumerate(camera_ids):
         cam = session.camera(cid)
         t_cam = cam.people.timestamps_s + offs.get(cid, 0.0)
@@ -163,6 +166,23 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
     """The whole backend on one session. ``oracle`` replaces PCM by ground truth."""
     timings = {}
     t0 = time.perf_counter()
+    if mode == "online" and not oracle:
+        from freecap_graph.pipeline.streaming import run_streaming
+
+        res, finals, st = run_streaming(session, params.graph, params.online, params.pcm,
+                                        (lambda n: progress("stream", n)) if progress else None)
+        timings["stream_s"] = time.perf_counter() - t0
+        offs = {cid: float(r.time_offset_s) for cid, r in finals.items()}
+        assoc = {cid: r.associations for cid, r in finals.items()}
+        lp = session.lidar_people
+        joints = JointEstimates(lp.timestamps_s, lp.track_ids, res.joints_w)
+        newest = JointEstimates(lp.timestamps_s, lp.track_ids, res.joints_newest_w)
+        at_cam, at_states = _trajectories(session, lp, res.camera_ids, res.camera_wTc,
+                                          res.camera_valid, offs)
+        stats = dict(res.stats, camera_join_frame=st.camera_join_frame,
+                     association_changes=st.association_changes)
+        return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs,
+                              res.latency_ms, timings, stats)
     if oracle:
         assoc, traj, offs = oracle_inputs(session)
         gparams = oracle_params(params.graph)
