@@ -5,7 +5,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-all bench clean
+DETECT_VENV := .venv-detect
+DETECT_STAMP := $(DETECT_VENV)/.installed
+
+.PHONY: setup demo test test-all bench clean detect-setup
 
 setup: $(STAMP)
 
@@ -26,5 +29,17 @@ test: setup
 test-all: setup
 	$(BIN)/python -m pytest -q -m ''
 
+# Optional 2D detector for `freecap detect2d`: mediapipe==0.10.21 pins numpy<2, so it gets
+# its own venv; freecap-graph goes in without its dependencies (detect2d needs only numpy,
+# OpenCV from mediapipe, pyyaml and scipy).
+detect-setup: $(DETECT_STAMP)
+
+$(DETECT_STAMP): pyproject.toml
+	@test -x $(DETECT_VENV)/bin/python || $(PY) -m venv $(DETECT_VENV)
+	$(DETECT_VENV)/bin/python -m pip install -q --upgrade pip
+	$(DETECT_VENV)/bin/python -m pip install -q 'mediapipe==0.10.21' pyyaml scipy
+	$(DETECT_VENV)/bin/python -m pip install -q --no-deps -e .
+	@touch $(DETECT_STAMP)
+
 clean:
-	rm -rf $(VENV) demo_out
+	rm -rf $(VENV) $(DETECT_VENV) demo_out

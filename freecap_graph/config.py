@@ -37,6 +37,12 @@ def _build(cls, data: Any, path: str, prefix: str):
             continue
         origin = typing.get_origin(t)
         if t is float:
+            if isinstance(value, str):
+                # YAML 1.1 reads "1e6" / "1.0e6" (no exponent sign) as a string
+                try:
+                    value = float(value)
+                except ValueError:
+                    pass
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise InputError(path, fname, f"expected a number, got {value!r}")
             value = float(value)

@@ -1,4 +1,3 @@
-#!/usr/bin/env python
 """Build ``freecap_graph/body/assets/anny24.npz``: an open SMPL-format body model from Anny.
 
 Anny (NAVER Labs, code Apache-2.0) is a parametric body model built on the MakeHuman assets
@@ -38,15 +37,21 @@ What the script does (each step is a function below):
    the sampled population's first 10 principal components. Signs: component 0 grows stature,
    the others have their largest-magnitude entry positive.
 6. Joints (SMPL-24 tree of ``freecap_graph.core.skeleton``). Each SMPL joint is an Anny bone
-   head (or a mean of heads), see ``SMPL_JOINT_FROM_ANNY``. ``J_regressor`` row j is a sparse
-   convex combination of vertices near joint j, fitted by non-negative least squares (sum to
-   one, small ridge) so that it reproduces joint j on every sampled shape; fit and held-out
-   errors are logged and stored in the asset.
+   head (or a mean of heads), see ``SMPL_JOINT_FROM_ANNY``. Over the samples the joints are
+   regressed linearly on the shape coefficients, which defines the model's joint at every
+   beta. ``J_regressor`` row j is then a sparse combination of the vertices around joint j
+   (the triangles that rays cast from the joint hit first, grown by two rings) that sums to
+   one and reproduces that linear joint on the template and along every shape direction to
+   ``--tol-mm`` per coordinate, with the least total |w| (a linear programme). A convex
+   combination cannot do it for every joint (the logs print the best convex fit: up to
+   ~10 mm off at spine3, ~7 mm at the knees), so some rows carry a little negative mass
+   (logged per joint, at most ~3). Extremities come out convex.
 7. ``weights``: Anny's per-vertex bone weights summed onto SMPL joints through
    ``SMPL_WEIGHTS_FROM_ANNY`` (every Anny bone goes to the SMPL joint whose rotation moves it).
 8. ``coco17_regressor``: the first 17 keypoints of Anny's shipped COCO regressor
-   (``anny/data/keypoints/coco.pth``; the order is COCO-17's). Rows that put weight on
-   the removed eyeball vertices are refitted on body vertices like the joints.
+   (``anny/data/keypoints/coco.pth``; its first 17 labels are COCO-17's, in order). The eye
+   rows, which put weight on the removed eyeball vertices, are refitted on body vertices
+   within 4 cm as in step 6.
 9. ``posedirs``: zeros of the SMPL shape (V, 3, 207). Anny has no pose-corrective blend
    shapes (plain LBS); the loader sees an all-zero ``posedirs`` and skips the pose blend.
 """
@@ -90,8 +95,8 @@ SMPL_JOINT_FROM_ANNY: dict[str, tuple[str, ...]] = {
     "hand": tuple(f"finger{k}-1.{{s}}" for k in range(2, 6)),  # knuckles of fingers 2-5
 }
 
-# SMPL joint -> Anny bones whose skinning weight it takes. Bones are matched by prefix
-# (before the side suffix); every Anny bone of the rig must be claimed exactly once.
+# SMPL joint -> Anny bones whose skinning weight it takes (fnmatch patterns; a centre joint
+# takes both sides of a sided pattern). Every Anny bone must be claimed exactly once.
 SMPL_WEIGHTS_FROM_ANNY: dict[str, tuple[str, ...]] = {
     "pelvis": ("root", "pelvis.{s}", "spine05", "spine04"),
     "hip": ("upperleg01.{s}", "upperleg02.{s}"),
@@ -169,9 +174,8 @@ def joint_head_sets(bone_labels: list[str], smpl_names: tuple[str, ...]) -> list
 
 
 def load_anny():
-    import torch
-
     import anny
+    import torch
 
     torch.set_default_dtype(torch.float64)
     model = anny.Anny(rig="anny", topology="anny", skinning_method="lbs")
@@ -181,7 +185,6 @@ def load_anny():
 
 def sample_phenotypes(model, n: int, seed: int) -> dict[str, np.ndarray]:
     import torch
-
     from anny.shape_distribution import SimpleShapeDistribution
 
     torch.manual_seed(seed)
@@ -266,7 +269,7 @@ def tpose_transforms(heads: np.ndarray, parents: list[int], labels: list[str]) -
 
 def skin(verts: np.ndarray, weights: np.ndarray, G: np.ndarray) -> np.ndarray:
     """LBS: (B, V, 3) rest vertices, (V, nb) weights, (B, nb, 4, 4) transforms."""
-    blend = np.einsum("vb,bkij->kvij", weights, G[..., :3, :], optimize=True)
+    blend = np.einsum("vn,knij->kvij", weights, G[..., :3, :], optimize=True)
     return np.einsum("kvij,kvj->kvi", blend[..., :3], verts) + blend[..., 3]
 
 
@@ -280,34 +283,110 @@ def posed_heads(heads: np.ndarray, G: np.ndarray, parents: list[int]) -> np.ndar
 # --- fitting (numpy) --------------------------------------------------------------------
 
 
-def fit_convex_regressor(X: np.ndarray, target: np.ndarray, center: np.ndarray,
-                         min_candidates: int = 48, max_candidates: int = 160,
-                         ridge: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
-    """Sparse convex vertex weights w (w >= 0, sum 1) with sum_i w_i X[s, i] ~= target[s].
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """(n, 3) near-uniform unit directions."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def first_hit(triangles: np.ndarray, origin: np.ndarray, dirs: np.ndarray,
+              chunk: int = 16) -> np.ndarray:
+    """Index of the first triangle (F, 3, 3) hit by each ray origin + t dirs (t > 0), or -1
+    (Moller-Trumbore, all pairs)."""
+    v0, e1, e2 = triangles[:, 0], triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    out = np.full(len(dirs), -1, dtype=np.int64)
+    for r0 in range(0, len(dirs), chunk):
+        d = dirs[r0:r0 + chunk, None, :]  # (R, 1, 3)
+        p = np.cross(d, e2[None])
+        det = np.sum(e1[None] * p, axis=-1)
+        inv = 1.0 / np.where(np.abs(det) < 1e-12, np.nan, det)
+        tv = origin - v0
+        u = np.sum(tv[None] * p, axis=-1) * inv
+        q = np.cross(tv, e1)
+        v = np.sum(d * q[None], axis=-1) * inv
+        t = np.sum(e2 * q, axis=-1)[None] * inv
+        ok = (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
+        t = np.where(ok, t, np.inf)
+        best = np.argmin(t, axis=1)
+        hit = np.isfinite(t[np.arange(len(best)), best])
+        out[r0:r0 + chunk] = np.where(hit, best, -1)
+    return out
+
+
+def shell_vertices(mesh_vertices: np.ndarray, faces: np.ndarray, center: np.ndarray,
+                   num_rays: int = 256) -> np.ndarray:
+    """Vertices of the first triangles hit by rays cast from ``center`` in all directions:
+    the shell of surface that surrounds an interior point, whose convex hull contains it."""
+    dirs = fibonacci_sphere(num_rays)
+    tri = first_hit(mesh_vertices[faces], center, dirs)
+    tri = tri[tri >= 0]
+    return np.unique(faces[tri].reshape(-1))
+
+
+def dilate(vertices: np.ndarray, faces: np.ndarray, num_vertices: int, rings: int) -> np.ndarray:
+    """``vertices`` plus their ``rings``-ring neighbourhood on the mesh."""
+    from scipy.sparse import coo_matrix
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    adj = coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                     shape=(num_vertices,) * 2).tocsr()
+    mask = np.zeros(num_vertices)
+    mask[vertices] = 1.0
+    for _ in range(rings):
+        mask = mask + adj @ mask
+    return np.flatnonzero(mask > 0)
+
+
+def _system(basis: np.ndarray, target: np.ndarray, cand: np.ndarray):
+    k = len(cand)
+    A = basis[:, cand, :].transpose(0, 2, 1).reshape(-1, k)  # rows (config, xyz)
+    return np.vstack([A, np.ones((1, k))]), np.concatenate([target.reshape(-1), [1.0]])
+
+
+def fit_regressor(basis: np.ndarray, target: np.ndarray, cand: np.ndarray,
+                  tol_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sparse vertex weights w, sum 1, reproducing ``target`` on every configuration of
+    ``basis`` to ``tol_m`` per coordinate, with the least total |w| (equivalently the least
+    negative mass: a convex combination whenever one is within tolerance). A linear
+    programme (HiGHS).
 
     Args:
-        X: (S, V, 3) sample meshes.
-        target: (S, 3) the point to reproduce on each sample.
-        center: (3,) where to look for candidate vertices (on the mean mesh).
+        basis: (C, V, 3) configurations; for a linear shape space, the template followed by
+            the shape directions at one standard deviation.
+        target: (C, 3) the point on the template, then its displacement along each direction.
+        cand: (K,) candidate vertex indices.
+        tol_m: allowed |error| per coordinate and configuration, metres.
     Returns:
-        idx: (K,) vertex indices with w > 0; w: (K,) their weights.
+        idx: vertex indices with w != 0; w: their weights.
     """
-    mean = X.mean(axis=0)
-    d = np.linalg.norm(mean - center, axis=1)
-    order = np.argsort(d)
-    # candidates: the vertices within 1.6x the distance of the nearest one, clipped
-    r = 1.6 * d[order[0]]
-    k = int(np.clip(np.sum(d <= r), min_candidates, max_candidates))
-    cand = order[:k]
-    A = X[:, cand, :].transpose(0, 2, 1).reshape(-1, k)  # rows (s, xyz)
-    y = target.reshape(-1)
-    scale = np.sqrt(len(y))
-    A_aug = np.vstack([A, scale * 10.0 * np.ones((1, k)), np.sqrt(ridge) * scale * np.eye(k)])
-    y_aug = np.concatenate([y, [scale * 10.0], np.zeros(k)])
-    w, _ = nnls(A_aug, y_aug, maxiter=50 * k)
-    keep = w > 1e-6
-    w = w[keep] / w[keep].sum()
-    return cand[keep], w
+    from scipy.optimize import linprog
+
+    A, b = _system(basis, target, cand)
+    k = len(cand)
+    Apm = np.hstack([A[:-1], -A[:-1]])
+    res = linprog(np.ones(2 * k), A_ub=np.vstack([Apm, -Apm]),
+                  b_ub=np.concatenate([b[:-1] + tol_m, tol_m - b[:-1]]),
+                  A_eq=np.hstack([A[-1:], -A[-1:]]), b_eq=b[-1:], bounds=(0, None),
+                  method="highs")
+    if res.status != 0:
+        raise RuntimeError(f"regressor LP failed: {res.message}")
+    w = res.x[:k] - res.x[k:]
+    nz = np.abs(w) > 1e-9
+    w = w[nz] / w[nz].sum()
+    return cand[nz], w
+
+
+def best_convex_error(basis: np.ndarray, target: np.ndarray, cand: np.ndarray) -> float:
+    """Diagnostic: largest residual (m) over the configuration rows of the best convex
+    (w >= 0, sum 1) combination of the candidates (non-negative least squares)."""
+    A, b = _system(basis, target, cand)
+    A[-1] *= 1e3
+    b[-1] *= 1e3
+    w, _ = nnls(A, b, maxiter=20 * len(cand))
+    return float(np.abs((A @ w - b)[:-1]).reshape(-1, 3).max())
 
 
 def pca_shapes(X: np.ndarray, num: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -343,6 +422,13 @@ def fix_signs(mean: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     return dirs
 
 
+def _body_faces(faces_all: np.ndarray, keep: np.ndarray, num_vertices: int) -> np.ndarray:
+    remap = -np.ones(num_vertices, dtype=np.int64)
+    remap[keep] = np.arange(len(keep))
+    faces = remap[faces_all]
+    return faces[(faces >= 0).all(axis=1)]
+
+
 def largest_component(faces: np.ndarray, num_vertices: int) -> np.ndarray:
     """Vertex indices of the largest edge-connected component."""
     from scipy.sparse import coo_matrix
@@ -358,7 +444,8 @@ def largest_component(faces: np.ndarray, num_vertices: int) -> np.ndarray:
 # --- main -------------------------------------------------------------------------------
 
 
-def build(num_samples: int, seed: int, batch: int, out: pathlib.Path) -> dict:
+def build(num_samples: int, seed: int, batch: int, out: pathlib.Path,
+          tol_m: float = 1e-4) -> pathlib.Path:
     smpl24, coco17 = _load_skeleton()
     model, coco = load_anny()
     labels, parents = list(model.bone_labels), list(model.bone_parents)
@@ -398,25 +485,47 @@ def build(num_samples: int, seed: int, batch: int, out: pathlib.Path) -> dict:
     J = np.stack([heads_t[:, h].mean(axis=1) for h in head_sets], axis=1)  # (S, 24, 3)
 
     # PCA
+    X = X.astype(np.float64)
     v_template, shapedirs, ratio = pca_shapes(X, NUM_BETAS)
     shapedirs = fix_signs(v_template, shapedirs)
     height = X[..., 1].max(axis=1) - X[..., 1].min(axis=1)
+    logger.info("sample statures %.2f-%.2f m (mean %.2f)", height.min(), height.max(),
+                height.mean())
     logger.info("PCA explained variance ratio: %s (sum %.4f)", np.round(ratio, 4), ratio.sum())
 
-    # fit/validation split
-    n_fit = int(0.8 * num_samples)
+    # Shape coefficients of every sample, and the joints as a linear function of them.
+    beta = np.einsum("svi,vik->sk", X - v_template, shapedirs) / np.einsum(
+        "vik,vik->k", shapedirs, shapedirs)
+    X_model = v_template + np.einsum("vik,sk->svi", shapedirs, beta)  # projected samples
+    design = np.hstack([np.ones((num_samples, 1)), beta])
+
+    def linear_in_beta(P: np.ndarray) -> np.ndarray:
+        """(S, n, 3) sample points -> (1 + NUM_BETAS, n, 3): value at beta=0, then per beta."""
+        coef = np.linalg.lstsq(design, P.reshape(num_samples, -1), rcond=None)[0]
+        return coef.reshape(1 + NUM_BETAS, -1, 3)
+
+    basis = np.concatenate([v_template[None], shapedirs.transpose(2, 0, 1)])
+    faces = _body_faces(faces_all, keep, V_all)
+    J_lin = linear_in_beta(J)
     J_regressor = np.zeros((24, len(keep)))
-    J_mean = J.mean(axis=0)
-    for j in range(24):
-        idx, w = fit_convex_regressor(X[:n_fit].astype(np.float64), J[:n_fit, j], J_mean[j])
+    for j, name in enumerate(smpl24.joint_names):
+        cand = dilate(shell_vertices(v_template, faces, J_lin[0, j]), faces, len(keep), 2)
+        idx, w = fit_regressor(basis, J_lin[:, j], cand, tol_m)
         J_regressor[j, idx] = w
-    J_fit = np.einsum("jv,svi->sji", J_regressor, X.astype(np.float64))
-    err = np.linalg.norm(J_fit - J, axis=-1)
-    logger.info("J_regressor error, fit shapes: mean %.2f mm, max %.2f mm",
-                1e3 * err[:n_fit].mean(), 1e3 * err[:n_fit].max())
-    logger.info("J_regressor error, held-out shapes: mean %.2f mm, max %.2f mm (per joint max %s)",
-                1e3 * err[n_fit:].mean(), 1e3 * err[n_fit:].max(),
-                np.round(1e3 * err[n_fit:].max(axis=0), 1))
+        logger.info("joint %-15s %4d candidates -> %3d weights, negative mass %.2f "
+                    "(best convex fit: %.1f mm off)", name, len(cand), len(idx),
+                    -w[w < 0].sum(), 1e3 * best_convex_error(basis, J_lin[:, j], cand))
+    J_model = np.einsum("jv,svi->sji", J_regressor, X_model)
+    J_model_lin = np.einsum("sk,kji->sji", design, J_lin)
+    err_model = np.linalg.norm(J_model - J_model_lin, axis=-1)
+    err_anny = np.linalg.norm(J_model - J, axis=-1)
+    err_full = np.linalg.norm(np.einsum("jv,svi->sji", J_regressor, X) - J, axis=-1)
+    logger.info("J_regressor on model shapes vs the model's linear joints: mean %.3f mm, "
+                "max %.3f mm", 1e3 * err_model.mean(), 1e3 * err_model.max())
+    logger.info("model joints vs Anny's joints (10-beta truncation): mean %.2f mm, max %.2f mm",
+                1e3 * err_anny.mean(), 1e3 * err_anny.max())
+    logger.info("J_regressor on Anny's full meshes vs Anny's joints: mean %.2f mm, max %.2f mm",
+                1e3 * err_full.mean(), 1e3 * err_full.max())
 
     # COCO-17: Anny's regressor, refitted where it uses removed (eyeball) vertices
     Wc_body = Wc[:, keep]
@@ -425,15 +534,15 @@ def build(num_samples: int, seed: int, batch: int, out: pathlib.Path) -> dict:
     for k in range(17):
         if 1.0 - Wc_body[k].sum() < 1e-6:
             coco_regressor[k] = Wc_body[k]
-        else:
-            idx, w = fit_convex_regressor(X[:n_fit].astype(np.float64), coco_full[:n_fit, k],
-                                          coco_full[:, k].mean(axis=0))
-            coco_regressor[k, idx] = w
-            refit.append(coco17.joint_names[k])
-    c_err = np.linalg.norm(np.einsum("kv,svi->ski", coco_regressor, X.astype(np.float64))
-                           - coco_full, axis=-1)
-    logger.info("COCO regressor: refitted %s; held-out max error %.2f mm", refit,
-                1e3 * c_err[n_fit:].max())
+            continue
+        c_lin = linear_in_beta(coco_full[:, k:k + 1])[:, 0]
+        near = np.flatnonzero(np.linalg.norm(v_template - c_lin[0], axis=1) < 0.04)
+        idx, w = fit_regressor(basis, c_lin, near, tol_m)
+        coco_regressor[k, idx] = w
+        refit.append(coco17.joint_names[k])
+    c_err = np.linalg.norm(np.einsum("kv,svi->ski", coco_regressor, X_model) - coco_full, axis=-1)
+    logger.info("COCO-17: refitted %s (eyeballs removed); model vs Anny keypoints: mean %.2f mm,"
+                " max %.2f mm", refit, 1e3 * c_err.mean(), 1e3 * c_err.max())
 
     # skinning weights
     b2j = bone_to_joint_map(labels, smpl24.joint_names)
@@ -442,11 +551,6 @@ def build(num_samples: int, seed: int, batch: int, out: pathlib.Path) -> dict:
         weights[:, b2j[b]] += W_anny[:, b]
     weights = weights[keep]
     weights /= weights.sum(axis=1, keepdims=True)
-
-    remap = -np.ones(V_all, dtype=np.int64)
-    remap[keep] = np.arange(len(keep))
-    faces = remap[faces_all]
-    faces = faces[(faces >= 0).all(axis=1)]
 
     kintree = np.stack([np.array(smpl24.parents, dtype=np.int64), np.arange(24)])
     kintree[0, 0] = 4294967295  # as in the official SMPL files (uint32 -1)
@@ -469,15 +573,14 @@ def build(num_samples: int, seed: int, batch: int, out: pathlib.Path) -> dict:
         weights=weights.astype(np.float32),
         kintree_table=kintree,
         coco17_regressor=coco_regressor.astype(np.float32),
-        J_regressor_fit_error_mm=np.float32(1e3 * err[n_fit:].max()),
+        joint_error_vs_anny_mm=np.float32(1e3 * err_anny.max()),
         shape_explained_variance=ratio.astype(np.float32),
         **{k: np.array(v) for k, v in meta.items()},
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out, **arrays)
     logger.info("wrote %s (%.2f MB)", out, out.stat().st_size / 1e6)
-    return dict(height_m=(float(height.min()), float(height.max())), ratio=ratio,
-                joint_err_mm=float(1e3 * err[n_fit:].max()))
+    return out
 
 
 def _anny_version() -> str:
@@ -491,9 +594,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--num-samples", type=int, default=1500)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--batch", type=int, default=50)
+    ap.add_argument("--tol-mm", type=float, default=0.1,
+                    help="regressor tolerance per coordinate and shape direction")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    build(args.num_samples, args.seed, args.batch, args.out)
+    build(args.num_samples, args.seed, args.batch, args.out, 1e-3 * args.tol_mm)
 
 
 if __name__ == "__main__":

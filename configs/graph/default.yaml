@@ -1,19 +1,24 @@
 # Factor-graph noise model. Every value is a standard deviation (or threshold) in the
 # physical unit named by its key suffix.
 lidar:
-  sigma_m: 0.045            # LiDAR keypoint sigma at confidence 1, close range, many points
+  # A learned front-end's error is mostly common to the person (global translation), so
+  # LiDAR keypoints enter twice: an absolute prior per joint and a relative bone vector.
+  sigma_m: 0.09             # absolute joint prior sigma at confidence 1, close range, many points
+  bone_vector_sigma_m: 0.035  # parent->child vector sigma (BetweenFactorPoint3); 0 disables
   range_ref_m: 15.0         # sigma grows as (1 + range / range_ref_m)
   points_ref: 300           # sigma grows as sqrt(points_ref / num_points) when fewer points
   max_sigma_m: 0.5
   min_conf: 0.05            # keypoints below this confidence get no prior
 reprojection:
-  sigma_px: 4.0             # at confidence 1; divided by confidence
+  # At confidence 1, divided by confidence. Larger than the detector's per-frame noise
+  # (~4 px): its errors persist over ~0.5-1 s, so frames are not independent evidence.
+  sigma_px: 12.0
   huber_k: 1.345            # Huber threshold, in sigmas
   min_conf: 0.2
   keypoint_offset_inflation: 1.0   # times the documented COCO->SMPL offset, projected to px
   max_interp_gap_s: 0.05    # camera frames farther than this from a state time are not used
 joint_smoothness:
-  sigma_accel_mps2: 8.0     # constant-velocity model: sigma of joint acceleration
+  sigma_accel_mps2: 30.0    # constant-velocity model: sigma of joint acceleration
 camera_smoothness:
   model: constant_velocity  # constant_velocity (WnoaMotionFactorPose3) | random_walk (BetweenFactorPose3)
   sigma_rot_deg_per_s: 60.0 # random walk: sigma per second between consecutive states
@@ -36,4 +41,4 @@ solver:
   max_iterations: 30
   relative_error_tol: 1.0e-5
   absolute_error_tol: 1.0e-5
-  lambda_upper_bound: 1.0e6
+  lambda_upper_bound: 1.0e+6

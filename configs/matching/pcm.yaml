@@ -2,6 +2,11 @@
 # see freecap_graph/matching/params.py for what each value does.
 timing:
   max_gap_s: 0.06              # nearest-LiDAR-frame fallback tolerance (clocks differ slightly)
+  max_interp_span_s: 0.25      # no interpolation across a longer LiDAR gap (dropped sweeps)
+  estimate_offset: true        # camera clock offset from the lag of body-pose similarity
+  max_offset_s: 0.35
+  offset_window_s: 10.0        # estimated from the first 10 s of camera frames
+  offset_step_s: 0.0333        # grid step, refined by a parabola
 keypoints:
   min_conf_2d: 0.3
   min_conf_3d: 0.05
@@ -9,9 +14,14 @@ keypoints:
 similarity:
   min_cosine: 0.5              # C_init: mean cosine similarity of body poses (paper Eq. 1)
   min_common_frames: 5
+assignment:
+  allow_fragments: true        # after an id switch one track may take a second partner
+  max_fragment_overlap_frames: 3
+  complete: true               # add leftover tracks that reproject under the found poses
 gate:
   translation_var_cm2: 100.0   # paper's delta = 100, read as cm^2 of camera-centre jitter
-  window_frames: 15
+  stride_frames: 5             # the gate poses every 5th camera frame
+  window_frames: 9             # running-median window, in gate frames
   enabled: true
 pnp:
   method: sqpnp                # sqpnp | epnp (OpenCV), then cv2.solvePnPRefineLM
@@ -20,20 +30,24 @@ pnp:
   min_pair_points: 5
   min_spread_ratio: 0.02
   min_depth_m: 0.3
-  frame_outlier_px: 40.0
-  max_pose_rms_px: 25.0
+  frame_outlier_m: 0.6         # errors are metres at the person's depth (px x depth / focal)
+  max_outlier_drops: 2
+  max_pose_err_m: 0.3
 optmatch:
   n_iter: 2                    # paper
-  lambda0: 0.1                 # paper: reprojection + lambda0 x body-pose error (both px)
-  stride_frames: 6             # OptMatch on every 6th camera frame (5 Hz at 30 fps)
+  lambda0: 0.1                 # paper: reprojection + lambda0 x body-pose error
+  stride_frames: 15            # OptMatch on every 15th camera frame (2 Hz at 30 fps)
+  max_proposals: 16            # single-pair PnP proposals per frame (most similar poses first)
+  max_refined: 3               # distinct proposals iterated and scored in full
   body_model: anny24
   min_vote_fraction: 0.3
   min_votes: 2
 rejection:
-  max_reproj_px: 30.0
+  max_reproj_m: 0.45           # LiDAR joints are ~0.1 m off; people >= ~0.8 m apart
   smoothing_window_frames: 9
   min_frames: 3
+  stride_frames: 1             # first rejection pass and completion on every frame
 streaming:
   recheck_every_frames: 30
-  degrade_px: 30.0
+  degrade_m: 0.45
   degrade_frames: 5

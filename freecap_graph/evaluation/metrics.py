@@ -156,28 +156,25 @@ def pa_mpjpe_m(pred: np.ndarray, gt: np.ndarray) -> float:
 
 # --- rotations --------------------------------------------------------------------------
 
+def _hat(v: np.ndarray) -> np.ndarray:
+    """(..., 3) vectors -> (..., 3, 3) skew-symmetric cross-product matrices."""
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    return K
+
+
 def axis_angle_to_matrix(theta: np.ndarray) -> np.ndarray:
     """Rodrigues: (..., 3) axis-angle (radians) -> (..., 3, 3) rotation matrices."""
     theta = np.asarray(theta, dtype=np.float64)
     angle = np.linalg.norm(theta, axis=-1)
     small = angle < 1e-8
-    safe = np.where(small, 1.0, angle)
-    k = theta / safe[..., None]
-    K = np.zeros(theta.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -k[..., 2], k[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = k[..., 2], -k[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -k[..., 1], k[..., 0]
+    K = _hat(theta / np.where(small, 1.0, angle)[..., None])
     R = (np.eye(3) + np.sin(angle)[..., None, None] * K
          + (1.0 - np.cos(angle))[..., None, None] * (K @ K))
-    # Below 1e-8 rad, first order: I + [theta]x (k*angle = theta).
-    if np.any(small):
-        T = np.zeros_like(K)
-        th = theta
-        T[..., 0, 1], T[..., 0, 2] = -th[..., 2], th[..., 1]
-        T[..., 1, 0], T[..., 1, 2] = th[..., 2], -th[..., 0]
-        T[..., 2, 0], T[..., 2, 1] = -th[..., 1], th[..., 0]
-        R = np.where(small[..., None, None], np.eye(3) + T, R)
-    return R
+    # Below 1e-8 rad the first-order form I + [theta]x is exact to double precision.
+    return np.where(small[..., None, None], np.eye(3) + _hat(theta), R)
 
 
 def global_rotations(theta: np.ndarray, parents: Sequence[int]) -> np.ndarray:

@@ -45,7 +45,9 @@ def fuse_per_frame(problem: GraphProblem, params: GraphParams = GraphParams(),
                     ok = (kp[:, 2] >= rp.min_conf) & np.isfinite(kp[:, 0]) & have[j]
                     if not ok.any():
                         continue
-                    uvh, J, zc = projection_jacobian(cam.init_wTc[k], cam.K, x[j])
+                    # the keypoint sits at its joint plus the landmark offset of this frame
+                    d = cam.weights @ np.nan_to_num(z) - np.nan_to_num(z)[j]
+                    uvh, J, zc = projection_jacobian(cam.init_wTc[k], cam.K, x[j] + d)
                     s = F.reprojection_sigma_px(kp[:, 2], cam.offset_m, zc, cam.K[0, 0], params)
                     r = kp[:, :2] - uvh
                     e = np.linalg.norm(r, axis=-1) / s

@@ -4,6 +4,7 @@
 |---|---|
 | reprojection | ``GenericProjectionFactorCal3_S2`` + Huber, sigma_px / confidence |
 | LiDAR keypoint | ``PriorFactorPoint3``, sigma_m from confidence, range, point count |
+| LiDAR bone vector | ``BetweenFactorPoint3`` parent to child, the front-end's relative structure |
 | joint smoothness | constant velocity: 3-frame ``JacobianFactor`` in ``LinearContainerFactor`` |
 | camera smoothness | constant velocity: ``WnoaMotionFactorPose3`` with twist states, or random walk: ``BetweenFactorPose3(x_k, x_k+1, identity)`` |
 | bone length | ``RangeFactor3`` with a per-person length |
@@ -73,6 +74,28 @@ def add_lidar_priors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarra
             if np.isfinite(s) and np.isfinite(kp[i, j, 0]):
                 graph.add(gtsam.PriorFactorPoint3(keys.joint_key(p, j, int(k)), kp[i, j],
                                                   noise.iso(3, float(s))))
+                n += 1
+    return n
+
+
+def add_lidar_bone_vectors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarray,
+                           kp: np.ndarray, sigma_abs_m: np.ndarray, bones, params: GraphParams,
+                           noise: NoiseCache) -> int:
+    """LiDAR bone vectors: ``BetweenFactorPoint3(J_parent, J_child, z_child - z_parent)``.
+    The sigma is ``bone_vector_sigma_m`` scaled like the absolute sigma of the child
+    (confidence, range, point count): ``sigma_abs * bone_vector_sigma_m / sigma_m``."""
+    lp = params.lidar
+    if lp.bone_vector_sigma_m <= 0:
+        return 0
+    ratio = lp.bone_vector_sigma_m / lp.sigma_m
+    n = 0
+    for i, k in enumerate(k_idx):
+        for a, c in bones:
+            s = max(sigma_abs_m[i, a], sigma_abs_m[i, c]) * ratio
+            if np.isfinite(s) and np.isfinite(kp[i, a, 0]) and np.isfinite(kp[i, c, 0]):
+                graph.add(gtsam.BetweenFactorPoint3(keys.joint_key(p, a, int(k)),
+                                                    keys.joint_key(p, c, int(k)),
+                                                    kp[i, c] - kp[i, a], noise.iso(3, float(s))))
                 n += 1
     return n
 
@@ -195,18 +218,38 @@ def reprojection_sigma_px(conf: np.ndarray, offset_m: np.ndarray, depth_m: np.nd
     return np.sqrt(det ** 2 + off ** 2)
 
 
-def add_reprojections(graph, c: int, p: int, k_idx: np.ndarray, smpl_idx: np.ndarray,
-                      uv: np.ndarray, sigma_px: np.ndarray, cal: gtsam.Cal3_S2,
-                      noise: NoiseCache) -> int:
-    """uv (n, M, 2), sigma_px (n, M) (inf = skip)."""
+def landmark_factor(landmark: int, joint_keys: list[int], weights: np.ndarray,
+                    sigma_m: float) -> gtsam.LinearContainerFactor:
+    """Linear factor ``landmark - sum_i w_i J_i = 0`` over one or two joints (sigma in
+    metres): a detector keypoint as an affine combination of SMPL joints. Exact, as Point3
+    is a vector space."""
+    eye = np.eye(3)
+    nm = gtsam.noiseModel.Isotropic.Sigma(3, sigma_m)
+    if len(joint_keys) == 1:
+        jf = gtsam.JacobianFactor(landmark, eye, joint_keys[0], -float(weights[0]) * eye,
+                                  np.zeros(3), nm)
+    elif len(joint_keys) == 2:
+        jf = gtsam.JacobianFactor(landmark, eye, joint_keys[0], -float(weights[0]) * eye,
+                                  joint_keys[1], -float(weights[1]) * eye, np.zeros(3), nm)
+    else:
+        raise ValueError("a landmark combines one or two joints")
+    lin = gtsam.Values()
+    for k in (landmark, *joint_keys):
+        lin.insert(k, np.zeros(3))
+    return gtsam.LinearContainerFactor(jf, lin)
+
+
+def add_reprojections(graph, c: int, point_keys: np.ndarray, k_idx: np.ndarray, uv: np.ndarray,
+                      sigma_px: np.ndarray, cal: gtsam.Cal3_S2, noise: NoiseCache) -> int:
+    """Projection factors of camera c: point_keys (n, M) (joint or landmark keys),
+    uv (n, M, 2), sigma_px (n, M) (inf = skip)."""
     n = 0
     for i, k in enumerate(k_idx):
         ck = keys.camera_key(c, int(k))
-        for m, j in enumerate(smpl_idx):
+        for m in range(point_keys.shape[1]):
             s = sigma_px[i, m]
             if np.isfinite(s):
                 graph.add(gtsam.GenericProjectionFactorCal3_S2(
-                    uv[i, m], noise.robust_px(float(s)), ck, keys.joint_key(p, int(j), int(k)),
-                    cal))
+                    uv[i, m], noise.robust_px(float(s)), ck, int(point_keys[i, m]), cal))
                 n += 1
     return n

@@ -8,6 +8,8 @@ readably) and pack our indices into the 56 bits:
 - joint ``wPj(p, j, t)``:     char ``'l'``, index = p << 40 | j << 32 | t (p < 2^16, j < 2^8)
 - velocity of a joint (if used): char ``'v'``, same packing as joints.
 - camera twist (constant-velocity camera model): char ``'w'``, same packing as cameras.
+- detector landmark ``wPk(p, k, t)`` (a keypoint as a combination of joints): char ``'k'``,
+  same packing as joints with the keypoint index in place of the joint.
 
 ``t`` is a frame index on the state grid of the graph (see ``graph/timing.py``), not a
 timestamp.
@@ -26,6 +28,7 @@ CAMERA_CHAR = "x"
 JOINT_CHAR = "l"
 VELOCITY_CHAR = "v"
 CAMERA_VELOCITY_CHAR = "w"
+LANDMARK_CHAR = "k"
 
 
 class KeyError_(ValueError):
@@ -63,6 +66,14 @@ def joint_key(p: int, j: int, t: int) -> int:
     return _sym(JOINT_CHAR, (p << 40) | (j << _T_BITS) | t)
 
 
+def landmark_key(p: int, k: int, t: int) -> int:
+    """Key of detector keypoint ``k`` of person ``p`` at state frame ``t``."""
+    _check("p", p, 16)
+    _check("k", k, 8)
+    _check("t", t, _T_BITS)
+    return _sym(LANDMARK_CHAR, (p << 40) | (k << _T_BITS) | t)
+
+
 def velocity_key(p: int, j: int, t: int) -> int:
     _check("p", p, 16)
     _check("j", j, 8)
@@ -71,7 +82,7 @@ def velocity_key(p: int, j: int, t: int) -> int:
 
 
 class DecodedKey(NamedTuple):
-    kind: str  # "camera" | "camera_velocity" | "joint" | "velocity"
+    kind: str  # "camera" | "camera_velocity" | "joint" | "velocity" | "landmark"
     c: int | None
     p: int | None
     j: int | None
@@ -86,7 +97,7 @@ def decode(key: int) -> DecodedKey:
     if ch in (CAMERA_CHAR, CAMERA_VELOCITY_CHAR):
         return DecodedKey("camera" if ch == CAMERA_CHAR else "camera_velocity", idx >> _T_BITS,
                           None, None, t)
-    if ch in (JOINT_CHAR, VELOCITY_CHAR):
-        return DecodedKey("joint" if ch == JOINT_CHAR else "velocity", None, idx >> 40,
-                          (idx >> _T_BITS) & 0xFF, t)
+    if ch in (JOINT_CHAR, VELOCITY_CHAR, LANDMARK_CHAR):
+        kind = {JOINT_CHAR: "joint", VELOCITY_CHAR: "velocity", LANDMARK_CHAR: "landmark"}[ch]
+        return DecodedKey(kind, None, idx >> 40, (idx >> _T_BITS) & 0xFF, t)
     raise KeyError_(f"key {key} (char {ch!r}) is not a freecap-graph key")

@@ -138,7 +138,8 @@ def build_graph(problem: GraphProblem, params: GraphParams,
     values = gtsam.Values()
     noise = F.NoiseCache(params.reprojection.huber_k)
     t_s = problem.timestamps_s
-    counts = dict(lidar=0, smooth=0, bone=0, reproj=0, cam_chain=0, cam_prior=0)
+    counts = dict(lidar=0, lidar_bone=0, smooth=0, bone=0, reproj=0, landmark=0, cam_chain=0,
+                  cam_prior=0)
     p_states, p_init = initial_joints(problem)
     if init_joints is not None:
         p_init = init_joints
@@ -156,16 +157,20 @@ def build_graph(problem: GraphProblem, params: GraphParams,
                               problem.num_points[p, k_idx][:, None], params)
         counts["lidar"] += F.add_lidar_priors(graph, p, k_idx, problem.lidar_kp[p, k_idx], sig,
                                               noise)
+        counts["lidar_bone"] += F.add_lidar_bone_vectors(graph, p, k_idx, problem.lidar_kp[p, k_idx],
+                                                         sig, bones, params, noise)
         counts["smooth"] += F.add_joint_smoothness(graph, p, k_idx, t_s, params)
         if params.bones.enabled:
             counts["bone"] += F.add_bone_lengths(graph, p, k_idx, lengths[p], bones,
                                                  params.bones.sigma_m, noise)
     c_states, observable = [], []
     min_conf = params.reprojection.min_conf
+    landmarks_added: set[int] = set()
     for c, cam in enumerate(problem.cameras):
         K = cam.K
         wTc0 = cam.init_wTc if init_wTc is None else init_wTc[c]
         cal = gtsam.Cal3_S2(K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2])
+        one_hot = (np.count_nonzero(cam.weights, -1) == 1)
         n_obs = np.zeros(problem.num_states, np.int64)
         pts_by_k: dict[int, list[np.ndarray]] = {}
         pending = []
@@ -177,12 +182,33 @@ def build_graph(problem: GraphProblem, params: GraphParams,
             ok = (kp[..., 2] >= min_conf) & np.isfinite(kp[..., 0]) & cam.active[k_idx, None]
             if not ok.any():
                 continue
-            X = p_init[p][:, cam.smpl_idx]  # (n, M, 3)
+            X = np.einsum("mj,njd->nmd", cam.weights, p_init[p])  # keypoint positions (n, M, 3)
             depth = np.einsum("nmd,nd->nm", X - wTc0[k_idx, None, :3, 3], wTc0[k_idx, :3, 2])
             ok &= depth > 0.3
-            sig = F.reprojection_sigma_px(kp[..., 2], cam.offset_m[None], depth, K[0, 0], params)
+            # one-hot keypoints project a joint, their relation's sigma inflating the pixel
+            # sigma; the others project a landmark variable tied to joints by a linear factor
+            sig = np.where(one_hot[None],
+                           F.reprojection_sigma_px(kp[..., 2], cam.offset_m[None], depth, K[0, 0], params),
+                           params.reprojection.sigma_px / np.maximum(kp[..., 2], 1e-3))
             sig = np.where(ok, sig, np.inf)
-            pending.append((p, k_idx, kp[..., :2], sig))
+            pk = np.zeros(ok.shape, np.int64)
+            for i, k in enumerate(k_idx):
+                for m in range(ok.shape[1]):
+                    if not ok[i, m]:
+                        continue
+                    if one_hot[m]:
+                        pk[i, m] = keys.joint_key(p, int(cam.smpl_idx[m]), int(k))
+                        continue
+                    lk = keys.landmark_key(p, m, int(k))
+                    pk[i, m] = lk
+                    if lk not in landmarks_added:
+                        landmarks_added.add(lk)
+                        js = np.flatnonzero(cam.weights[m])
+                        values.insert(lk, X[i, m])
+                        graph.add(F.landmark_factor(lk, [keys.joint_key(p, int(j), int(k)) for j in js],
+                                                    cam.weights[m, js], float(cam.offset_m[m])))
+                        counts["landmark"] += 1
+            pending.append((pk, k_idx, kp[..., :2], sig))
             n_obs[k_idx] += ok.sum(-1)
             for i in np.flatnonzero(ok.any(-1)):
                 pts_by_k.setdefault(int(k_idx[i]), []).append(X[i][ok[i]])
@@ -205,9 +231,8 @@ def build_graph(problem: GraphProblem, params: GraphParams,
         else:
             counts["cam_chain"] += F.add_camera_chain(graph, c, k_cam, t_s, params)
         counts["cam_prior"] += F.add_camera_priors(graph, c, k_cam, wTc0, params)
-        for p, k_idx, uv, sig in pending:
-            counts["reproj"] += F.add_reprojections(graph, c, p, k_idx, cam.smpl_idx, uv, sig,
-                                                    cal, noise)
+        for pk, k_idx, uv, sig in pending:
+            counts["reproj"] += F.add_reprojections(graph, c, pk, k_idx, uv, sig, cal, noise)
         c_states.append(k_cam)
         observable.append(obs)
     return BuiltGraph(graph, values, tuple(p_states), tuple(c_states), tuple(observable), counts)
@@ -266,7 +291,7 @@ def association_residuals_px(problem: GraphProblem, joints: np.ndarray,
                 continue
             errs = []
             for k in np.flatnonzero(ok.any(-1)):
-                uv, z = _project(cams[c][k], cam.K, joints[p, k, cam.smpl_idx])
+                uv, z = _project(cams[c][k], cam.K, cam.weights @ joints[p, k])
                 e = np.linalg.norm(uv - kp[k, :, :2], axis=-1)
                 errs.append(e[ok[k] & (z > 0)])
             e = np.concatenate(errs) if errs else np.zeros(0)

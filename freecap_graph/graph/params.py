@@ -12,7 +12,14 @@ from typing import Literal
 
 @dataclass(frozen=True)
 class LidarNoise:
-    sigma_m: float = 0.045
+    """LiDAR keypoint noise. A learned front-end's error is mostly common to a person's
+    joints (global translation: LiveHPS has ~97 mm PST against ~58 mm PS), so it is
+    modelled in two parts: an absolute ``PriorFactorPoint3`` per joint with ``sigma_m``,
+    and a relative ``BetweenFactorPoint3`` per bone (parent to child vector) with
+    ``bone_vector_sigma_m`` (0 disables). Both scale with confidence, range, points."""
+
+    sigma_m: float = 0.09
+    bone_vector_sigma_m: float = 0.035
     range_ref_m: float = 15.0
     points_ref: int = 300
     max_sigma_m: float = 0.5
@@ -21,7 +28,7 @@ class LidarNoise:
 
 @dataclass(frozen=True)
 class ReprojectionNoise:
-    sigma_px: float = 4.0
+    sigma_px: float = 12.0
     huber_k: float = 1.345
     min_conf: float = 0.2
     keypoint_offset_inflation: float = 1.0
@@ -30,7 +37,7 @@ class ReprojectionNoise:
 
 @dataclass(frozen=True)
 class JointSmoothness:
-    sigma_accel_mps2: float = 8.0
+    sigma_accel_mps2: float = 30.0
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from freecap_graph.core.skeleton import SMPL24, mapping_offset_m, mapping_to_smpl
+from freecap_graph.body.keypoints import keypoint_model
+from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.core.types import Association, CameraStream, CameraTrajectory, LidarPeople
 from freecap_graph.graph.timing import interpolate_keypoints, interpolate_poses
 
@@ -23,10 +24,12 @@ class CameraObservations:
     Attributes:
         camera_id: camera name.
         K: (3, 3) intrinsics (distortion is assumed removed from keypoints).
-        kp_px: (P, K, M, 3) interpolated (x, y, conf) of the M mapped keypoints of LiDAR
+        kp_px: (P, K, M, 3) interpolated (x, y, conf) of the M used keypoints of LiDAR
             person p at state k; conf 0 where unobserved.
-        smpl_idx: (M,) SMPL-24 joint index of each mapped keypoint.
-        offset_m: (M,) documented keypoint-to-joint offset (inflates sigma).
+        smpl_idx: (M,) main SMPL-24 joint of each keypoint (largest weight).
+        offset_m: (M,) residual sigma (m) of the keypoint-to-joints relation.
+        weights: (M, 24) affine weights: keypoint = weights @ joints
+            (``body/keypoints.py``); one-hot rows are a joint itself.
         init_wTc: (K, 4, 4) initial camera poses (from PCM).
         init_valid: (K,) bool, where the initial pose came from a valid PCM frame.
         active: (K,) bool, states inside the camera's recording span.
@@ -38,6 +41,7 @@ class CameraObservations:
     kp_px: np.ndarray
     smpl_idx: np.ndarray
     offset_m: np.ndarray
+    weights: np.ndarray
     init_wTc: np.ndarray
     init_valid: np.ndarray
     active: np.ndarray
@@ -107,8 +111,8 @@ def build_problem(lidar: LidarPeople, cameras: tuple[CameraStream, ...],
         assoc = tuple(associations.get(cid, ()))
         if cid not in coarse_poses:
             continue
-        src, dst = mapping_to_smpl(cam.people.convention)
-        off = mapping_offset_m(cam.people.convention)
+        km = keypoint_model(cam.people.convention)
+        src, dst, off = km.kp_idx, km.main_joint, km.sigma_m
         t_cam = cam.people.timestamps_s + (time_offsets_s or {}).get(cid, 0.0)
         kp = np.full((P, len(t_grid), len(src), 3), np.nan)
         kp[..., 2] = 0.0
@@ -131,7 +135,7 @@ def build_problem(lidar: LidarPeople, cameras: tuple[CameraStream, ...],
         active = np.zeros(len(t_grid), bool)
         if len(t_cam):
             active = (t_grid >= t_cam[0] - max_interp_gap_s) & (t_grid <= t_cam[-1] + max_interp_gap_s)
-        cams.append(CameraObservations(cid, cam.intrinsics.K.copy(), kp, dst, off, wTc,
+        cams.append(CameraObservations(cid, cam.intrinsics.K.copy(), kp, dst, off, km.weights, wTc,
                                        near_valid & traj.valid.any(), active, tuple(used)))
     return GraphProblem(t_grid, lidar.track_ids, lidar.keypoints_w, lidar.keypoint_conf,
                         lidar.num_points, tuple(cams))

@@ -11,6 +11,7 @@ shoulder midpoint, is dropped and the rest reordered), because the project's con
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
@@ -231,7 +232,7 @@ def read_openpose_folder(folder: str | Path) -> Keypoints2DSequence:
     if not files:
         raise InputError(root, "path", f"no *{_OPENPOSE_SUFFIX} files")
     numbered = sorted(((_openpose_frame_number(p), p) for p in files), key=lambda x: x[0])
-    for (n0, p0), (n1, p1) in zip(numbered, numbered[1:]):
+    for (n0, p0), (n1, p1) in itertools.pairwise(numbered):
         if n0 == n1:
             raise InputError(p1, "file name", f"frame number {n1} also used by {p0.name}")
 

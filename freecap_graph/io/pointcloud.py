@@ -59,7 +59,7 @@ def _as_xyz(path: Path, field: str, arr: np.ndarray) -> np.ndarray:
 # --- format readers: each returns (N, 3) float32, non-finite rows still in --------------
 
 def _read_pcd(path: Path) -> np.ndarray:
-    import pypcd4  # noqa: PLC0415 (optional heavy import; pydantic)
+    import pypcd4
 
     try:
         with open(path, "rb") as fp:
@@ -93,7 +93,7 @@ def _read_pcd(path: Path) -> np.ndarray:
 
 
 def _read_ply(path: Path) -> np.ndarray:
-    import plyfile  # noqa: PLC0415
+    import plyfile
 
     try:
         ply = plyfile.PlyData.read(str(path))
@@ -193,12 +193,12 @@ def write_point_cloud(path: str | Path, points: np.ndarray, *, binary: bool = Tr
         raise ValueError(f"points: expected shape (N, 3), got {pts.shape}")
     pts = np.ascontiguousarray(pts, dtype=np.float32)
     if suffix == ".pcd":
-        import pypcd4  # noqa: PLC0415
+        import pypcd4
 
         enc = pypcd4.Encoding.BINARY if binary else pypcd4.Encoding.ASCII
         pypcd4.PointCloud.from_xyz_points(pts).save(p, encoding=enc)
     elif suffix == ".ply":
-        import plyfile  # noqa: PLC0415
+        import plyfile
 
         v = np.empty(pts.shape[0], dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
         v["x"], v["y"], v["z"] = pts[:, 0], pts[:, 1], pts[:, 2]

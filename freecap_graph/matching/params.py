@@ -39,12 +39,26 @@ class TimingParams:
             their linear interpolation; where only one of them has the person, or the frame
             lies outside the LiDAR span, the nearer LiDAR frame is used if it is at most this
             far away, else the person has no LiDAR data at that camera frame.
+        max_interp_span_s: two LiDAR frames farther apart than this (dropped sweeps) are
+            not interpolated between.
+        estimate_offset: estimate the camera clock offset from body poses (``clock.py``);
+            False trusts the camera stamps as LiDAR times.
+        max_offset_s: the offset is searched within +- this.
+        offset_window_s: only the first this many seconds of camera frames are used (so
+            that the streaming matcher can fix the offset early).
+        offset_step_s: grid step of the search (refined by a parabola).
     """
 
     max_gap_s: float = 0.06
+    max_interp_span_s: float = 0.25
+    estimate_offset: bool = True
+    max_offset_s: float = 0.35
+    offset_window_s: float = 10.0
+    offset_step_s: float = 0.0333
 
     def __post_init__(self) -> None:
-        _non_negative(self, "max_gap_s")
+        _non_negative(self, "max_gap_s", "max_interp_span_s", "max_offset_s")
+        _positive(self, "offset_window_s", "offset_step_s")
 
 
 @dataclass(frozen=True)
@@ -85,6 +99,26 @@ class SimilarityParams:
 
 
 @dataclass(frozen=True)
+class AssignmentParams:
+    """Sequence-level assignment of tracks.
+
+    Attributes:
+        allow_fragments: let a track take a second (third...) partner that does not overlap
+            in time with its first: after an id switch one person has two tracks.
+        max_fragment_overlap_frames: camera frames two partners of one track may share.
+        complete: after the matching, score the tracks left over by reprojection under the
+            camera poses found, and add the pairs that fit (``pcm.py`` step 5).
+    """
+
+    allow_fragments: bool = True
+    max_fragment_overlap_frames: int = 3
+    complete: bool = True
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "max_fragment_overlap_frames")
+
+
+@dataclass(frozen=True)
 class GateParams:
     """Acceptance test of C_init (the paper's translation-variance gate).
 
@@ -97,16 +131,20 @@ class GateParams:
     Attributes:
         translation_var_cm2: C_init is accepted when the jitter variance is at most this
             and no C_init pair fails the reprojection rejection test.
-        window_frames: running-median window (camera frames, odd).
+        stride_frames: the gate looks at camera frames whose index is a multiple of this
+            (a wrong C_init is then rejected at a fraction of the cost of posing every frame).
+        window_frames: running-median window, in gate frames (odd).
         enabled: False forces OptMatch on every camera.
     """
 
     translation_var_cm2: float = 100.0
-    window_frames: int = 15
+    stride_frames: int = 5
+    window_frames: int = 9
     enabled: bool = True
 
     def __post_init__(self) -> None:
         _non_negative(self, "translation_var_cm2")
+        _positive(self, "stride_frames")
         if self.window_frames < 3 or self.window_frames % 2 == 0:
             raise ValueError(f"window_frames: must be odd and >= 3, got {self.window_frames}")
 
@@ -125,9 +163,12 @@ class PnpParams:
             it the points are (nearly) collinear: status ``degenerate``.
         min_depth_m: a pose that puts the points' centroid closer than this in front of the
             camera (or behind it) is rejected: status ``failed``.
-        frame_outlier_px: at one frame, a pair whose mean reprojection error is above this
-            is left out of that frame's pose (the worst first, while two pairs remain).
-        max_pose_rms_px: a per-frame trajectory pose with a larger RMS is marked invalid.
+        frame_outlier_m: at one frame, a pair whose mean reprojection error (metres at the
+            person's depth, see ``optmatch.py``) is above this is left out of that frame's
+            pose (the worst first, while two pairs remain) ...
+        max_outlier_drops: ... at most this many times per frame.
+        max_pose_err_m: a per-frame trajectory pose whose used pairs have a larger mean
+            reprojection error (metres at depth) is marked invalid.
     """
 
     method: Literal["sqpnp", "epnp"] = "sqpnp"
@@ -136,16 +177,17 @@ class PnpParams:
     min_pair_points: int = 5
     min_spread_ratio: float = 0.02
     min_depth_m: float = 0.3
-    frame_outlier_px: float = 40.0
-    max_pose_rms_px: float = 25.0
+    frame_outlier_m: float = 0.6
+    max_outlier_drops: int = 2
+    max_pose_err_m: float = 0.3
 
     def __post_init__(self) -> None:
         if self.min_points < 4:
             raise ValueError(f"min_points: must be >= 4 (PnP), got {self.min_points}")
         if self.min_pair_points < 4:
             raise ValueError(f"min_pair_points: must be >= 4, got {self.min_pair_points}")
-        _non_negative(self, "min_spread_ratio", "min_depth_m")
-        _positive(self, "frame_outlier_px", "max_pose_rms_px")
+        _non_negative(self, "min_spread_ratio", "min_depth_m", "max_outlier_drops")
+        _positive(self, "frame_outlier_m", "max_pose_err_m")
 
 
 @dataclass(frozen=True)
@@ -154,8 +196,12 @@ class OptMatchParams:
 
     Attributes:
         n_iter: iterations per proposal (PnP on all matched pairs, re-match).
-        lambda0: weight of the body-pose error against the reprojection error (both px).
+        lambda0: weight of the body-pose error against the reprojection error (both in
+            metres at the person's depth, i.e. pixels times depth over focal length).
         stride_frames: OptMatch runs on camera frames whose index is a multiple of this.
+        max_proposals: single-pair PnP proposals per frame, most similar body poses first.
+        max_refined: distinct proposal matchings (best greedy score first) that are
+            iterated and scored in full.
         body_model: body model whose mean shape is posed for the body-pose error.
         min_vote_fraction: after the final Hungarian on Q, a pair is kept only if it won at
             least this fraction of the OptMatch frames in which both tracks were present.
@@ -164,14 +210,16 @@ class OptMatchParams:
 
     n_iter: int = 2
     lambda0: float = 0.1
-    stride_frames: int = 6
+    stride_frames: int = 15
+    max_proposals: int = 16
+    max_refined: int = 3
     body_model: str = "anny24"
     min_vote_fraction: float = 0.3
     min_votes: int = 2
 
     def __post_init__(self) -> None:
         _non_negative(self, "n_iter", "lambda0")
-        _positive(self, "stride_frames", "min_votes")
+        _positive(self, "stride_frames", "min_votes", "max_proposals", "max_refined")
         if not 0.0 <= self.min_vote_fraction <= 1.0:
             raise ValueError(f"min_vote_fraction: must be in [0, 1], "
                              f"got {self.min_vote_fraction}")
@@ -181,22 +229,33 @@ class OptMatchParams:
 class RejectionParams:
     """Dropping pairs that do not reproject (a person seen by one sensor only).
 
+    Scale of the numbers: a LiDAR front-end places joints about 0.1 m from the truth in
+    the world (LiveHPS J Err (PST) ~ 97 mm, FREECAP.md; the simulator's stand-in likewise),
+    with a heavier tail for occluded or far people, while two people are at least ~0.8 m
+    apart. A true pair therefore reprojects to ~0.1-0.3 m at depth and a wrong one to
+    well above 0.5 m, hence ``max_reproj_m`` = 0.45.
+
     Attributes:
-        max_reproj_px: a pair whose smoothed reprojection error (median over frames of the
-            running median) exceeds this is dropped; also the per-frame cost of leaving a
-            person unmatched in OptMatch.
+        max_reproj_m: a pair whose smoothed reprojection error (metres at the person's
+            depth; mean over frames of the running median) exceeds this is dropped; also the
+            largest cost a pair may have in a frame-level matching, and the cost of leaving
+            a person unmatched in OptMatch's score.
         smoothing_window_frames: running-median window over a pair's per-frame errors
             (odd), which tames the high-variance errors of single frames.
         min_frames: a pair needs this many frames with a pose to be judged; with fewer it
             is dropped.
+        stride_frames: the first rejection test and the completion step pose every n-th
+            camera frame only (the final pairs are tested on every frame). 1 is no slower
+            in practice: the refined final poses start from those unrefined ones.
     """
 
-    max_reproj_px: float = 30.0
+    max_reproj_m: float = 0.45
     smoothing_window_frames: int = 9
     min_frames: int = 3
+    stride_frames: int = 1
 
     def __post_init__(self) -> None:
-        _positive(self, "max_reproj_px", "min_frames")
+        _positive(self, "max_reproj_m", "min_frames", "stride_frames")
         if self.smoothing_window_frames < 1 or self.smoothing_window_frames % 2 == 0:
             raise ValueError("smoothing_window_frames: must be odd and >= 1, got "
                              f"{self.smoothing_window_frames}")
@@ -208,16 +267,17 @@ class StreamingParams:
 
     Attributes:
         recheck_every_frames: re-decide the associations at least this often.
-        degrade_px: an associated pair whose reprojection error stays above this ...
+        degrade_m: an associated pair whose reprojection error (metres at depth) stays
+            above this ...
         degrade_frames: ... for this many consecutive frames triggers a re-check.
     """
 
     recheck_every_frames: int = 30
-    degrade_px: float = 30.0
+    degrade_m: float = 0.45
     degrade_frames: int = 5
 
     def __post_init__(self) -> None:
-        _positive(self, "recheck_every_frames", "degrade_px", "degrade_frames")
+        _positive(self, "recheck_every_frames", "degrade_m", "degrade_frames")
 
 
 @dataclass(frozen=True)
@@ -227,6 +287,7 @@ class PcmParams:
     timing: TimingParams = field(default_factory=TimingParams)
     keypoints: KeypointParams = field(default_factory=KeypointParams)
     similarity: SimilarityParams = field(default_factory=SimilarityParams)
+    assignment: AssignmentParams = field(default_factory=AssignmentParams)
     gate: GateParams = field(default_factory=GateParams)
     pnp: PnpParams = field(default_factory=PnpParams)
     optmatch: OptMatchParams = field(default_factory=OptMatchParams)

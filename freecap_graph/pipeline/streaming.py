@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from freecap_graph.core.skeleton import mapping_offset_m, mapping_to_smpl
+from freecap_graph.body.keypoints import keypoint_model
 from freecap_graph.core.types import LidarPeople, Session
 from freecap_graph.graph.params import GraphParams
 from freecap_graph.graph.timing import interpolate_keypoints
@@ -59,8 +59,7 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
     cids = tuple(c.camera_id for c in cams)
     spcm = {c.camera_id: StreamingPCM(c.camera_id, c.intrinsics, c.people.convention, pcm_params)
             for c in cams}
-    maps = {c.camera_id: (mapping_to_smpl(c.people.convention), mapping_offset_m(c.people.convention))
-            for c in cams}
+    maps = {c.camera_id: keypoint_model(c.people.convention) for c in cams}
     nxt = {cid: 0 for cid in cids}
     updates: dict[str, dict[int, object]] = {cid: {} for cid in cids}
     stats = StreamStats()
@@ -119,7 +118,8 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
             if pairs != last_pairs[cid]:
                 stats.association_changes[cid] = stats.association_changes.get(cid, 0) + 1
                 last_pairs[cid] = pairs
-            (src, smpl_idx), offm = maps[cid]
+            km = maps[cid]
+            src = km.kp_idx
             people = {}
             tindex = {int(x): m for m, x in enumerate(cam.people.track_ids)}
             for a in u.associations:
@@ -135,7 +135,8 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
             coarse = u.wTc if (u.valid and np.isfinite(u.wTc).all()) else None
             if cid not in stats.camera_join_frame and (people or coarse is not None):
                 stats.camera_join_frame[cid] = kk
-            obs.append(CameraObs(cid, cam.intrinsics.K, smpl_idx, offm, coarse, people))
+            obs.append(CameraObs(cid, cam.intrinsics.K, km.main_joint, km.sigma_m, coarse, people,
+                                 km.weights))
         return FrameInput(kk, float(t_l[kk]), lidar, tuple(obs))
 
     t_wall = time.perf_counter()

@@ -114,6 +114,9 @@ class PeopleParams:
         _require(self.turn_rate_corr_time_s > 0, "turn_rate_corr_time_s", "must be > 0")
         _require(self.motion_rate_hz > 0, "motion_rate_hz", "must be > 0")
         _require(self.placement_attempts >= 1, "placement_attempts", "must be >= 1")
+        for i, g in enumerate(self.sync_groups):
+            _require(g.spacing_m >= self.min_separation_m, f"sync_groups[{i}].spacing_m",
+                     f"must be >= min_separation_m ({self.min_separation_m})")
         grouped = sum(g.count for g in self.sync_groups)
         _require(grouped <= self.count, "sync_groups",
                  f"groups hold {grouped} people but count is {self.count}")
@@ -274,7 +277,7 @@ class LidarDetectionParams:
     min_points: int = 15
     max_gap_s: float = 0.5
     id_switch_rate_per_min: float = 0.5
-    false_tracks_per_min: float = 1.0
+    false_tracks_per_min: float = 2.0
     false_track_duration_min_s: float = 1.0
     false_track_duration_max_s: float = 4.0
 
@@ -285,27 +288,29 @@ class LidarKeypointParams:
 
     The error of joint ``j`` (root-relative) is an AR(1) bias of std ``ar_sigma_m`` (per
     axis, times ``extremity_gain`` on wrists/hands/ankles/feet/head), plus a pull of
-    ``mean_pose_shrink_frac`` towards the rest pose, plus ``white_sigma_m``. The sigmas
-    scale with ``sqrt(ref_points / points)`` (capped at ``max_points_gain``), with range
-    (``range_gain_per_m``) and with the occluded share of the person's window
-    (``occlusion_gain``). Gross failures move one limb by about ``gross_offset_m`` for
+    ``mean_pose_shrink_frac`` towards the person's mean pose, plus ``white_sigma_m``. The
+    sigmas grow with ``sqrt(ref_points / points)`` once a person has fewer than
+    ``ref_points`` returns (capped at ``max_points_gain``), with range
+    (``range_gain_per_m``) and with the occluded share of the person's rays
+    (``occlusion_gain``); more returns than ``ref_points`` do not make it better (the
+    network's pose prior dominates, LiveHPS is about as good on both datasets). Gross failures move one limb by about ``gross_offset_m`` for
     a while. The root (translation) error is a separate AR(1) of ``root_ar_sigma_m``.
     """
 
-    ar_sigma_m: float = 0.03
-    corr_time_s: float = 0.8
+    ar_sigma_m: float = 0.026
+    corr_time_s: float = 1.0
     white_sigma_m: float = 0.005
     extremity_gain: float = 1.5
-    mean_pose_shrink_frac: float = 0.08
-    ref_points: int = 300
-    max_points_gain: float = 3.0
-    range_gain_per_m: float = 0.01
-    occlusion_gain: float = 1.0
+    mean_pose_shrink_frac: float = 0.1
+    ref_points: int = 60
+    max_points_gain: float = 2.5
+    range_gain_per_m: float = 0.002
+    occlusion_gain: float = 0.5
     gross_rate_per_min: float = 1.0
     gross_offset_m: float = 0.3
     gross_duration_min_s: float = 0.3
     gross_duration_max_s: float = 1.2
-    root_ar_sigma_m: float = 0.045
+    root_ar_sigma_m: float = 0.04
     root_corr_time_s: float = 1.0
 
 
@@ -313,7 +318,7 @@ class LidarKeypointParams:
 class BodyPoseErrorParams:
     """Error of a body-pose front-end (local joint rotations of SMPL joints 1..23).
 
-    The estimate is the true local rotation scaled towards the rest pose by
+    The estimate is the true local rotation pulled towards the person's mean rotation by
     ``mean_pose_shrink_frac`` and composed with an AR(1) rotation-vector error of std
     ``ar_sigma_deg`` per axis (``extremity_gain`` on distal joints) and a little white
     noise. ``view_gain_per_deg`` grows it with the camera elevation above
@@ -321,8 +326,8 @@ class BodyPoseErrorParams:
     share of keypoints not seen; gross failures turn one limb by about ``gross_deg``.
     """
 
-    ar_sigma_deg: float = 7.0
-    corr_time_s: float = 0.8
+    ar_sigma_deg: float = 4.5
+    corr_time_s: float = 1.0
     white_sigma_deg: float = 1.0
     extremity_gain: float = 1.3
     mean_pose_shrink_frac: float = 0.1
@@ -348,7 +353,7 @@ class Keypoint2dParams:
     """
 
     ar_sigma_px: float = 3.0
-    corr_time_s: float = 0.6
+    corr_time_s: float = 0.8
     white_sigma_px: float = 0.8
     ref_height_px: float = 400.0
     self_occlusion_gain: float = 1.8
@@ -356,9 +361,9 @@ class Keypoint2dParams:
     occluded_miss_prob: float = 0.5
     random_miss_prob: float = 0.01
     outlier_prob: float = 0.01
-    outlier_offset_frac: float = 0.25
+    outlier_offset_frac: float = 0.2
     outlier_confident_prob: float = 0.2
-    flip_rate_per_min: float = 2.0
+    flip_rate_per_min: float = 1.0
     flip_duration_min_s: float = 0.1
     flip_duration_max_s: float = 0.5
     confidence_noise_sigma: float = 0.05
@@ -387,19 +392,26 @@ class CameraDetectionParams:
     miss_mean_duration_s: float = 0.2
     max_gap_s: float = 0.5
     id_switch_rate_per_min: float = 0.5
-    false_tracks_per_min: float = 1.0
+    false_tracks_per_min: float = 2.0
     false_track_duration_min_s: float = 0.5
     false_track_duration_max_s: float = 3.0
 
 
 @dataclass(frozen=True)
 class FrontendParams:
-    """All front-end stand-ins (see ``configs/sim/frontends.yaml``)."""
+    """All front-end stand-ins (see ``configs/sim/frontends.yaml``).
 
+    Attributes:
+        perfect: every stand-in returns the truth: no noise, outliers, flips, misses
+            (beyond visibility and ``min_points``), id switches or false tracks. For
+            recovery tests with noise-free inputs.
+    """
+
+    perfect: bool = False
     lidar_detection: LidarDetectionParams = field(default_factory=LidarDetectionParams)
     lidar_keypoints: LidarKeypointParams = field(default_factory=LidarKeypointParams)
     lidar_body_pose: BodyPoseErrorParams = field(default_factory=lambda: BodyPoseErrorParams(
-        ar_sigma_deg=5.5, view_gain_per_deg=0.0))
+        ar_sigma_deg=3.2, view_gain_per_deg=0.0))
     camera_detection: CameraDetectionParams = field(default_factory=CameraDetectionParams)
     keypoints_2d: Keypoint2dParams = field(default_factory=Keypoint2dParams)
     camera_body_pose: BodyPoseErrorParams = field(default_factory=BodyPoseErrorParams)
@@ -447,7 +459,7 @@ class SceneParams:
         return (self.lidar.frames - 1) / self.lidar.rate_hz
 
     def with_overrides(self, *, persons: int | None = None, cameras: int | None = None,
-                       frames: int | None = None) -> "SceneParams":
+                       frames: int | None = None) -> SceneParams:
         """Copy with the CLI's ``--persons``, ``--cameras`` and ``--frames`` applied."""
         out = self
         if persons is not None:
@@ -551,12 +563,38 @@ def _build(cls: type, data: Any, path: str, prefix: str, base_dir: Path) -> Any:
     return obj
 
 
+_NON_NEGATIVE = ("sigma", "rate_per_min", "gain", "duration", "offset", "points", "gap",
+                 "height_px", "depth_m", "ref_")
+
+
+def _generic_checks(obj: Any) -> None:
+    """Checks that follow from the naming rules: ``_prob``/``_frac`` in [0, 1]; sigmas,
+    rates, gains, durations and counts of points non-negative; correlation times positive;
+    ``x_min_u <= x_max_u``."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        n = f.name
+        if n.endswith(("_prob", "_frac")):
+            _require(0.0 <= v <= 1.0, n, f"must be in [0, 1], got {v}")
+        elif "corr_time" in n:
+            _require(v > 0.0, n, f"must be > 0, got {v}")
+        elif any(k in n for k in _NON_NEGATIVE):
+            _require(v >= 0.0, n, f"must be >= 0, got {v}")
+        other = n.replace("_min_", "_max_") if "_min_" in n else (
+            n[:-4] + "_max" if n.endswith("_min") else None)
+        if other and hasattr(obj, other):
+            _require(v <= getattr(obj, other), n, f"must be <= {other} "
+                                                 f"({getattr(obj, other)}), got {v}")
+
+
 def _validate_one(obj: Any, path: str, prefix: str) -> None:
-    check = getattr(obj, "validate", None)
-    if check is None:
-        return
     try:
-        check()
+        _generic_checks(obj)
+        check = getattr(obj, "validate", None)
+        if check is not None:
+            check()
     except ParamError as e:
         raise InputError(path, f"{prefix}.{e.field}" if prefix else e.field, e.reason) from None
 

@@ -129,7 +129,8 @@ class KalmanBank:
         Args:
             lidar: track id -> (z (24, 3) with NaN for missing, sigma_m (24,) with inf).
             cams: track id -> list of (wTc (4,4), K (3,3), smpl_idx (M,), uv (M,2),
-                sigma_px (M,) with inf for unusable keypoints).
+                sigma_px (M,) with inf for unusable keypoints, d (M, 3) offset of each
+                keypoint from its joint: the keypoint is at joint + d).
         """
         p = self.params
         # retire tracks unseen for too long, admit new ones
@@ -189,35 +190,35 @@ class KalmanBank:
             if tid not in self.slot_of or tid not in lidar:
                 continue
             sl = self.slot_of[tid]
-            for wTc, K, smpl_idx, uv, sig in lst:
+            for wTc, K, smpl_idx, uv, sig, d in lst:
                 ok = np.isfinite(sig) & np.isfinite(uv[:, 0])
                 if not ok.any():
                     continue
                 j = smpl_idx[ok]
                 # innovation gate against the prediction: S = H P H^T + sigma^2 I
-                uvh, H, zc = projection_jacobian(wTc, K, x_p[sl, j, :3])
+                uvh, H, zc = projection_jacobian(wTc, K, x_p[sl, j, :3] + d[ok])
                 Sm = H @ P_p[sl, j, :3, :3] @ np.swapaxes(H, 1, 2) + \
                     (sig[ok] ** 2)[:, None, None] * np.eye(2)
                 r = uv[ok] - uvh
                 m2 = np.einsum("na,nab,nb->n", r, np.linalg.inv(Sm), r)
                 g = (m2 <= p.gate_sigmas ** 2) & (zc > 0.3)
                 if g.any():
-                    rows.append((sl, j[g], uv[ok][g], sig[ok][g], wTc, K))
+                    rows.append((sl, j[g], uv[ok][g], sig[ok][g], wTc, K, d[ok][g]))
         x = x_p.copy()
         n_iter = max(p.iterations, 1) if rows else 1
         for _ in range(n_iter):
             Lam = Lam0 + Lam_l
             eta = eta0 + eta_l
-            for sl, j, uv, sig, wTc, K in rows:
-                uvh, H, zc = projection_jacobian(wTc, K, x[sl, j, :3])
+            for sl, j, uv, sig, wTc, K, d in rows:
+                uvh, H, zc = projection_jacobian(wTc, K, x[sl, j, :3] + d)
                 r = uv - uvh
                 e = np.linalg.norm(r, axis=-1) / sig
                 w = np.where(e <= p.huber_k, 1.0, p.huber_k / np.maximum(e, 1e-9)) / sig ** 2
                 w = np.where(zc > 0.3, w, 0.0)
                 JtJ = np.einsum("nai,naj->nij", H, H) * w[:, None, None]
                 Jtr = np.einsum("nai,na->ni", H, r + np.einsum("naj,nj->na", H, x[sl, j, :3])) * w[:, None]
-                Lam[sl, j, :3, :3] += JtJ  # j are distinct within one camera
-                eta[sl, j, :3] += Jtr
+                np.add.at(Lam, (sl, j), np.pad(JtJ, ((0, 0), (0, 3), (0, 3))))
+                np.add.at(eta, (sl, j), np.pad(Jtr, ((0, 0), (0, 3))))
             P_f = P_p.copy()
             P_f[act] = np.linalg.inv(Lam[act])
             x = x_p.copy()

@@ -92,7 +92,9 @@ class CameraObs:
     Attributes:
         camera_id: name.
         K: (3, 3) intrinsics.
-        smpl_idx: (M,) SMPL joints of the mapped keypoints; offset_m: (M,) their offsets.
+        smpl_idx: (M,) main SMPL joint of each keypoint; offset_m: (M,) residual sigma (m)
+            of the keypoint-to-joints relation; weights: (M, 24) its affine weights
+            (``body/keypoints.py``).
         coarse_wTc: (4, 4) PCM pose at this time, or None when PCM has none.
         people: LiDAR track id -> (M, 3) keypoints (x, y, conf) interpolated to the frame.
     """
@@ -103,6 +105,13 @@ class CameraObs:
     offset_m: np.ndarray
     coarse_wTc: np.ndarray | None
     people: dict[int, np.ndarray]
+    weights: np.ndarray | None = None
+
+    def landmarks(self, joints: np.ndarray) -> np.ndarray:
+        """(24, 3) joints -> (M, 3) keypoint positions."""
+        if self.weights is None:
+            return joints[self.smpl_idx]
+        return self.weights @ joints
 
 
 @dataclass(frozen=True)
@@ -185,7 +194,7 @@ class _CameraTrack:
             lo = lidar.get(tid)
             if lo is None:
                 continue
-            X = lo.kp[cam.smpl_idx]
+            X = cam.landmarks(lo.kp)
             conf_l = lo.conf[cam.smpl_idx]
             depth = (X - tt) @ R[:, 2]
             ok = (kp[:, 2] >= p.reprojection.min_conf) & np.isfinite(kp[:, 0]) & \
@@ -196,7 +205,7 @@ class _CameraTrack:
                                     np.full(len(X), lo.num_points), p)
             sig_px = F.reprojection_sigma_px(kp[:, 2], cam.offset_m, depth, cam.K[0, 0], p)
             for m in np.flatnonzero(ok):
-                lk = keys.joint_key(tid % 65536, int(cam.smpl_idx[m]), k)
+                lk = keys.landmark_key(tid % 65536, int(m), k)
                 values.insert(lk, X[m])
                 stamps[lk] = t
                 graph.add(gtsam.PriorFactorPoint3(lk, X[m], noise.iso(3, float(sig_l[m]))))
@@ -270,12 +279,15 @@ class _PersonTrack:
             with np.errstate(all="ignore"):
                 lengths = np.nanmedian(np.stack(self.bone_hist), axis=0)
             F.add_bone_lengths(graph, s, np.array([k]), lengths, _BONES, p.bones.sigma_m, self.noise)
-        for wTc, K, smpl_idx, offset_m, kpc in cams:
+        for wTc, K, smpl_idx, offset_m, kpc, d in cams:
             cam = gtsam.PinholeCameraCal3_S2(gtsam.Pose3(wTc), gtsam.Cal3_S2(
                 K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]))
             depth = (kp0[smpl_idx] - wTc[:3, 3]) @ wTc[:3, 2]
-            ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & (depth > 0.3)
-            sp = F.reprojection_sigma_px(kpc[:, 2], offset_m, depth, K[0, 0], p)
+            # a triangulation factor measures the joint itself: the landmark's offset from
+            # it inflates the sigma, and face points (offset > 5 cm) are left out
+            dn = np.linalg.norm(np.nan_to_num(d), axis=-1)
+            ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & (depth > 0.3) & (dn < 0.05)
+            sp = F.reprojection_sigma_px(kpc[:, 2], np.hypot(offset_m, dn), depth, K[0, 0], p)
             for m in np.flatnonzero(ok):
                 graph.add(gtsam.TriangulationFactorCal3_S2(
                     cam, kpc[m, :2], self.noise.robust_px(float(sp[m])),
@@ -355,12 +367,13 @@ class _KalmanStage:
             sig = F.lidar_sigma_m(lo.conf, np.full(24, rng), np.full(24, lo.num_points), p)
             lid_in[tid] = (lo.kp, np.where(np.isfinite(lo.kp[:, 0]), sig, np.inf))
             lst = []
-            for wTc, K, smpl_idx, offset_m, kpc in cams.get(tid, []):
-                X = np.nan_to_num(lo.kp)[smpl_idx]
+            for wTc, K, smpl_idx, offset_m, kpc, d in cams.get(tid, []):
+                X = np.nan_to_num(lo.kp)[smpl_idx] + np.nan_to_num(d)
                 depth = (X - wTc[:3, 3]) @ wTc[:3, 2]
-                ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & (depth > 0.3)
+                ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & \
+                    (depth > 0.3) & np.isfinite(d[:, 0])
                 sp = F.reprojection_sigma_px(kpc[:, 2], offset_m, depth, K[0, 0], p)
-                lst.append((wTc, K, smpl_idx, kpc[:, :2], np.where(ok, sp, np.inf)))
+                lst.append((wTc, K, smpl_idx, kpc[:, :2], np.where(ok, sp, np.inf), np.nan_to_num(d)))
             cam_in[tid] = lst
         lengths = self._bone_lengths(lidar) if p.bones.enabled else None
         self.bank.step(k, t, lid_in, cam_in, lengths, _BONES)
@@ -482,7 +495,7 @@ class OnlineEstimator:
                 lo = frame.lidar.get(tid)
                 if lo is None:
                     continue
-                X = lo.kp[cam.smpl_idx]
+                X = cam.landmarks(lo.kp)
                 conf_l = lo.conf[cam.smpl_idx]
                 depth = (np.nan_to_num(X) - init[:3, 3]) @ init[:3, 2]
                 ok = (kp[:, 2] >= p.reprojection.min_conf) & np.isfinite(kp[:, 0]) & \
@@ -534,7 +547,12 @@ class OnlineEstimator:
             if not ok:
                 continue
             for tid, kp in cam.people.items():
-                cams.setdefault(tid, []).append((wTc, cam.K, cam.smpl_idx, cam.offset_m, kp))
+                lo = fd.lidar.get(tid)
+                if lo is None:
+                    continue
+                # landmark offset from its main joint, from this frame's LiDAR keypoints
+                d = cam.landmarks(lo.kp) - lo.kp[cam.smpl_idx]
+                cams.setdefault(tid, []).append((wTc, cam.K, cam.smpl_idx, cam.offset_m, kp, d))
         return cams, poses, valid
 
     def _person_step(self, fd: FrameInput, out: StepOutput) -> None:
@@ -610,7 +628,8 @@ def frames_from_problem(problem) -> list[FrameInput]:
             people = {int(tid): cam.kp_px[p, k] for p, tid in enumerate(problem.track_ids)
                       if (cam.kp_px[p, k, :, 2] > 0).any()}
             cams.append(CameraObs(cam.camera_id, cam.K, cam.smpl_idx, cam.offset_m,
-                                  cam.init_wTc[k] if cam.init_valid[k] else None, people))
+                                  cam.init_wTc[k] if cam.init_valid[k] else None, people,
+                                  cam.weights))
         out.append(FrameInput(k, float(problem.timestamps_s[k]), lidar, tuple(cams)))
     return out
 

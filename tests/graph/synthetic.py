@@ -70,10 +70,27 @@ def make_scene(seed=0, persons=2, frames=12, cameras=2, lidar_noise_m=0.0, px_no
             kp[p, ..., :2] = uv + rng.normal(scale=px_noise, size=uv.shape) if px_noise else uv
             kp[p, ..., 2] = 1.0
         init = np.stack([perturb(T, rng, init_rot_rad, init_trans_m) for T in wTc])
-        cams.append(CameraObservations(f"cam{c}", K, kp, smpl_idx, np.zeros(len(smpl_idx)), init,
+        onehot = np.zeros((len(smpl_idx), 24))
+        onehot[np.arange(len(smpl_idx)), smpl_idx] = 1.0
+        cams.append(CameraObservations(f"cam{c}", K, kp, smpl_idx, np.zeros(len(smpl_idx)), onehot, init,
                                        np.ones(frames, bool), np.ones(frames, bool), ()))
         gts.append(wTc)
     lidar = gt + (rng.normal(scale=lidar_noise_m, size=gt.shape) if lidar_noise_m else 0.0)
     prob = GraphProblem(t, np.arange(persons, dtype=np.int64) + 100, lidar,
                         np.ones((persons, frames, 24)), np.full((persons, frames), 300), tuple(cams))
     return SyntheticScene(prob, gt, tuple(gts))
+
+
+def synthetic_params():
+    """Noise parameters that match ``make_scene``'s noise model (white LiDAR noise, a few
+    px of white 2D noise, constant-velocity motion), unlike the defaults, which are set for
+    a learned front-end's time-correlated errors."""
+    import dataclasses
+
+    from freecap_graph.graph.params import GraphParams, JointSmoothness
+
+    p = GraphParams()
+    return dataclasses.replace(
+        p, lidar=dataclasses.replace(p.lidar, sigma_m=0.05, bone_vector_sigma_m=0.0),
+        reprojection=dataclasses.replace(p.reprojection, sigma_px=3.0),
+        joint_smoothness=JointSmoothness(8.0))

@@ -193,12 +193,13 @@ class TestConstantVelocity:
 
 def test_lidar_sigma_grows_with_range_and_fewer_points():
     p = GraphParams()
+    s0 = p.lidar.sigma_m
     s = F.lidar_sigma_m(np.array([1.0, 1.0, 1.0, 0.5, 0.01]), np.array([0.0, 15.0, 0.0, 0.0, 0.0]),
                         np.array([300, 300, 75, 300, 300]), p)
-    assert s[0] == pytest.approx(0.045)
-    assert s[1] == pytest.approx(0.09)
-    assert s[2] == pytest.approx(0.09)
-    assert s[3] == pytest.approx(0.09)
+    assert s[0] == pytest.approx(s0)
+    assert s[1] == pytest.approx(2 * s0)   # range_ref_m = 15: doubles at 15 m
+    assert s[2] == pytest.approx(2 * s0)   # a quarter of points_ref: sqrt(4)
+    assert s[3] == pytest.approx(2 * s0)   # half confidence
     assert math.isinf(s[4])
 
 
@@ -206,8 +207,9 @@ def test_reprojection_sigma_inflated_by_offset():
     p = GraphParams()
     s = F.reprojection_sigma_px(np.array([1.0, 1.0]), np.array([0.0, 0.06]), np.array([6.0, 6.0]),
                                 1000.0, p)
-    assert s[0] == pytest.approx(4.0)
-    assert s[1] == pytest.approx(math.hypot(4.0, 10.0))
+    s0 = p.reprojection.sigma_px
+    assert s[0] == pytest.approx(s0)
+    assert s[1] == pytest.approx(math.hypot(s0, 10.0))  # 6 cm at 6 m with f = 1000 px
 
 
 class TestCameraConstantVelocity(FactorTestMixin):

@@ -20,7 +20,8 @@ def test_keys_unique_and_round_trip():
     for p in (0, 1, 11, 65535):
         for j in range(24):
             for t in (0, 7, 3000):
-                for ctor, kind in ((keys.joint_key, "joint"), (keys.velocity_key, "velocity")):
+                for ctor, kind in ((keys.joint_key, "joint"), (keys.velocity_key, "velocity"),
+                                   (keys.landmark_key, "landmark")):
                     k = ctor(p, j, t)
                     assert k not in seen
                     seen.add(k)

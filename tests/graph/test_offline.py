@@ -9,7 +9,7 @@ import pytest
 
 from freecap_graph.graph.offline import solve_offline
 from freecap_graph.graph.params import CameraPrior, CameraSmoothness, GraphParams, SolverParams
-from tests.graph.synthetic import make_scene
+from tests.graph.synthetic import make_scene, synthetic_params
 
 
 def _cam_err(sol, scene):
@@ -41,8 +41,9 @@ def test_cameras_reduce_joint_error_under_lidar_noise():
     seen = scene.problem.cameras[0].smpl_idx  # joints with a 2D keypoint
     err_lidar = np.linalg.norm(scene.problem.lidar_kp - scene.gt_joints, axis=-1)
     no_cam = dataclasses.replace(scene.problem, cameras=())
-    err_nocam = np.linalg.norm(solve_offline(no_cam).joints_w - scene.gt_joints, axis=-1)
-    sol = solve_offline(scene.problem)
+    params = synthetic_params()
+    err_nocam = np.linalg.norm(solve_offline(no_cam, params).joints_w - scene.gt_joints, axis=-1)
+    sol = solve_offline(scene.problem, params)
     err = np.linalg.norm(sol.joints_w - scene.gt_joints, axis=-1)
     # smoothing alone helps on white noise; cameras help on top, most on the joints they see
     assert err_nocam.mean() < 0.7 * err_lidar.mean()
@@ -58,7 +59,7 @@ def test_unobserved_camera_states_are_flagged_not_confident():
     kp[:, 4:8, :, 2] = 0.0  # the camera loses the person for 0.4 s
     kp[:, 8, 2:, 2] = 0.0   # and sees only 2 keypoints in one frame
     prob = dataclasses.replace(scene.problem, cameras=(dataclasses.replace(cam, kp_px=kp),))
-    sol = solve_offline(prob, marginals=True)  # must not raise "Indeterminate linear system"
+    sol = solve_offline(prob, synthetic_params(), marginals=True)  # must not raise "Indeterminate linear system"
     v = sol.camera_valid[0]
     assert not v[4:9].any()
     assert v[:4].all() and v[9:].all()
@@ -86,7 +87,7 @@ def test_bad_association_is_dropped_by_outlier_pass():
     # Person 1's "observations" are actually person 0's, shifted: a wrong association.
     kp[1, ..., :2] = kp[0, ..., :2] + np.array([250.0, -40.0])
     prob = dataclasses.replace(scene.problem, cameras=(dataclasses.replace(cam, kp_px=kp),))
-    sol = solve_offline(prob)
+    sol = solve_offline(prob, synthetic_params())
     assert ("cam0", 101) in sol.dropped_associations
     assert ("cam0", 100) not in sol.dropped_associations
     err = np.linalg.norm(sol.joints_w - scene.gt_joints, axis=-1)

@@ -369,3 +369,16 @@ def test_empty_file(tmp_path):
     p.write_text("\n\n")
     with pytest.raises(InputError, match="empty file"):
         read_bvh(p)
+
+
+def test_input_error_pickles_with_its_fields(tmp_path):
+    import pickle
+
+    p = tmp_path / "bad.bvh"
+    p.write_text(_case_truncated())
+    with pytest.raises(InputError) as ei:
+        read_bvh(p)
+    e = pickle.loads(pickle.dumps(ei.value))  # e.g. raised in a worker process
+    assert isinstance(e, ValueError)
+    assert (e.path, e.field, e.reason) == (ei.value.path, ei.value.field, ei.value.reason)
+    assert str(e) == str(ei.value)

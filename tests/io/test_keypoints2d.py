@@ -54,7 +54,7 @@ def body25_folder(tmp_path):
 
 
 def test_openpose_body25(body25_folder):
-    folder, (a, b, c) = body25_folder
+    folder, (a, b, _) = body25_folder
     seq = read_openpose_folder(folder)
     assert seq.convention == "openpose_body25"
     np.testing.assert_array_equal(seq.frame_ids, [0, 2, 10])  # numeric, not lexical
@@ -198,7 +198,7 @@ def coco_file(tmp_path):
 
 
 def test_coco_results(coco_file):
-    p, (a, b, c) = coco_file
+    p, (a, b, _) = coco_file
     seq = read_coco_results(p)
     assert seq.convention == "coco17"
     np.testing.assert_array_equal(seq.frame_ids, [7, 42])

@@ -10,7 +10,9 @@ import pytest
 
 from freecap_graph.io.errors import InputError
 from freecap_graph.io.pointcloud import (
-    read_point_cloud, read_point_cloud_with_count, write_point_cloud,
+    read_point_cloud,
+    read_point_cloud_with_count,
+    write_point_cloud,
 )
 
 
@@ -45,7 +47,7 @@ def test_nonfinite_points_dropped_and_counted(tmp_path, points, caplog):
         keep = np.ones(200, bool)
         keep[[3, 7, 50]] = False
         np.testing.assert_array_equal(loaded.points, points[keep])
-        assert f"dropped 3 of 200 points" in caplog.text
+        assert "dropped 3 of 200 points" in caplog.text
         caplog.clear()
 
 

@@ -1,0 +1,92 @@
+"""``freecap simulate``: simulate a session (one LiDAR, moving cameras) with ground truth.
+
+    freecap simulate --scene NAME_OR_YAML [--motion FILE.bvh ...] [--persons N]
+                     [--cameras C] [--frames F] [--render] --seed S --out DIR
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+logger = logging.getLogger(__name__)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="simulate a LiDAR + moving-camera session with ground "
+                                        "truth")
+    p.add_argument("--scene", required=True,
+                   help="preset (tiny, humanm3_like, freemotion_like) or a scene YAML file")
+    p.add_argument("--motion", nargs="+", action="extend", default=[], metavar="FILE",
+                   help="BVH clip(s) (or AMASS .npz) for the people, handed out in turn")
+    p.add_argument("--persons", type=int, help="override people.count")
+    p.add_argument("--cameras", type=int, help="override cameras.count")
+    p.add_argument("--frames", type=int, help="override lidar.frames (sweeps)")
+    p.add_argument("--render", action="store_true",
+                   help="also write preview images cameras/<id>/frames/%%06d.png")
+    p.add_argument("--seed", type=int, required=True, help="random seed")
+    p.add_argument("--out", required=True, help="output session folder")
+    p.set_defaults(func=run)
+
+
+def load_motion(path: str, model, fps: float):
+    """A motion file as a ``Motion`` at ``fps``: BVH (retargeted) or AMASS ``.npz``."""
+    from freecap_graph.body.motion import load_amass_npz, retarget_bvh
+    from freecap_graph.io.errors import InputError
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(p, "motion", "file not found")
+    try:
+        if p.suffix.lower() == ".bvh":
+            res = retarget_bvh(p, model=model, fps=fps)
+            logger.info("%s: retargeted, mean joint error %.1f mm", p, 1000 * res.joint_error_m)
+            return res.motion
+        if p.suffix.lower() == ".npz":
+            return load_amass_npz(p, model=model).resample(fps)
+    except ValueError as e:
+        if isinstance(e, InputError):
+            raise
+        raise InputError(p, "motion", str(e)) from None
+    raise InputError(p, "motion", f"unsupported motion file type {p.suffix!r} (.bvh or .npz)")
+
+
+def run(args) -> int:
+    import cv2
+    from tqdm import tqdm
+
+    from freecap_graph.body.model import load_body_model
+    from freecap_graph.io.session import summarize, write_session
+    from freecap_graph.sim.params import load_scene_params
+    from freecap_graph.sim.render import render_camera
+    from freecap_graph.sim.simulate import run_simulation
+
+    params = load_scene_params(args.scene).with_overrides(
+        persons=args.persons, cameras=args.cameras, frames=args.frames)
+    model = load_body_model("anny24")
+    motions = [load_motion(m, model, params.people.motion_rate_hz) for m in args.motion]
+    with tqdm(total=1, desc="scene", leave=False, disable=getattr(args, "quiet", False)) as bar:
+        current = ["scene"]
+
+        def progress(stage: str, done: int, total: int) -> None:
+            if stage != current[0]:
+                current[0] = stage
+                bar.reset(total=total)
+                bar.set_description(stage)
+            bar.update(done - bar.n)
+
+        result = run_simulation(params, args.seed, motions=motions, model=model,
+                                progress=progress)
+    out = write_session(result.session, args.out)
+    if args.render:
+        for cam in tqdm(result.cameras, desc="render", unit="camera", leave=False,
+                        disable=getattr(args, "quiet", False)):
+            folder = out / "cameras" / cam.camera_id / "frames"
+            folder.mkdir(parents=True, exist_ok=True)
+            for k, img in render_camera(result.scene, cam, model, params.render):
+                if not cv2.imwrite(str(folder / f"{k:06d}.png"), img):
+                    raise OSError(f"could not write {folder / f'{k:06d}.png'}")
+    print(summarize(result.session).format())
+    print("stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.stage_times_s.items()))
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,835 @@
+"""PCM, pose-aware cross-sensor matching (FreeCap Alg. 1), for one camera at a time.
+
+Pipeline (batch, :func:`run_pcm`; the streaming matcher in ``streaming.py`` feeds the same
+core frame by frame and ends in the same decision):
+
+0. **Clock.** The camera's clock offset is estimated from the lag that maximises body-pose
+   similarity (``clock.py``) and its frames are aligned to LiDAR time with it.
+1. **Similarity.** Mean cosine similarity of LiDAR and camera body poses over the camera
+   frames both are present in (Eq. 1); a Hungarian with a no-match option on it gives the
+   initial matching C_init (tracks may take several non-overlapping partners, see
+   :func:`~freecap_graph.matching.similarity.assign_tracks`).
+2. **Gate.** Per-frame PnP on C_init's pairs gives M_init (on every
+   ``gate.stride_frames``-th frame). C_init is accepted when the camera centre's jitter
+   (variance about its running median, cm^2) is at most ``gate.translation_var_cm2``
+   *and* no C_init pair fails the rejection test of step 4 on those frames.
+   (The paper gates on translation variance alone; we add the second condition because a
+   swap of two people with similar poses reprojects badly yet can leave a smooth track.)
+3. **OptMatch** (only if the gate fails): on every ``optmatch.stride_frames``-th frame, the
+   frame-level matching of ``optmatch.py``; its winning pairs vote into Q, and a final
+   Hungarian on Q gives the sequence-level matching (pairs need ``optmatch.min_votes``
+   votes and ``optmatch.min_vote_fraction`` of the frames they were co-visible in).
+4. **Rejection.** Per-frame PnP on the chosen pairs (every ``rejection.stride_frames``-th
+   frame, without LM refinement); each pair's per-frame reprojection errors are smoothed by
+   a running median and averaged; a pair above ``rejection.max_reproj_m`` is dropped (a
+   person seen by one sensor only stays unmatched). The test is repeated on every frame
+   for the final pairs (after step 5).
+5. **Completion.** With the camera poses of the accepted pairs, every LiDAR track is
+   scored against every camera track by its median reprojection error over the frames
+   where both are present and the pose is valid, and a Hungarian (respecting the tracks'
+   temporal overlaps) adds the pairs below ``rejection.max_reproj_m`` whose body poses do
+   not disagree (mean similarity not below ``similarity.min_cosine`` where known: two
+   people one behind the other reproject alike); the rejection test is repeated on the
+   result (``assignment.complete``). This recovers short tracks that
+   OptMatch saw in too few of its frames, e.g. after an id switch.
+6. **Trajectory.** The per-frame poses of the final pairs form the coarse ``wTc`` per
+   camera frame, valid where PnP succeeded and the mean error is below
+   ``pnp.max_pose_err_m``; NaN where there is no pose at all.
+
+Costs and thresholds are in metres at the person's depth (see ``optmatch.py``); the
+per-frame RMS of the trajectory is reported in pixels.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import functools
+import logging
+from dataclasses import dataclass
+from enum import Enum
+from typing import Literal
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from freecap_graph.core.types import (
+    Association,
+    CameraIntrinsics,
+    CameraStream,
+    CameraTrajectory,
+    LidarPeople,
+    Session,
+)
+from freecap_graph.matching.alignment import CameraFrames, align_camera_frames
+from freecap_graph.matching.bodypose import BodyPoseJoints
+from freecap_graph.matching.clock import (
+    NO_OFFSET,
+    OffsetEstimate,
+    estimate_time_offset,
+    shift_camera,
+)
+from freecap_graph.matching.optmatch import (
+    BodyPoseFrame,
+    FrameInputs,
+    FrameMatch,
+    body_pose_frames,
+    focal_px,
+    frame_inputs,
+    optmatch_frame,
+)
+from freecap_graph.matching.params import PcmParams
+from freecap_graph.matching.posing import FramePoses, frame_poses, project_per_frame
+from freecap_graph.matching.similarity import (
+    assign_tracks,
+    frame_cosine_similarity,
+    mean_similarity,
+    normalise_body_pose,
+    quantise_sum,
+)
+
+logger = logging.getLogger(__name__)
+
+Pair = tuple[int, int]
+
+
+class PcmStatus(str, Enum):
+    """Overall outcome of PCM for one camera."""
+
+    OK = "ok"
+    NO_FRAMES = "no_frames"
+    NO_CAMERA_PEOPLE = "no_camera_people"
+    NO_LIDAR_PEOPLE = "no_lidar_people"
+    NO_MATCHES = "no_matches"
+
+
+@dataclass(frozen=True, eq=False)
+class PcmDiagnostics:
+    """How PCM reached its answer (for logs, tests and the benchmark).
+
+    Attributes:
+        path: ``c_init`` (gate passed), ``optmatch`` (gate failed) or ``none`` (nothing to
+            match).
+        lidar_ids, camera_ids: (P,), (M,) sorted ids of the tracks present in the camera's
+            frames; index the matrices below.
+        similarity: (P, M) mean cosine similarity of body poses (NaN where fewer than
+            ``similarity.min_common_frames`` common frames).
+        c_init: pairs of the initial matching.
+        gate_translation_var_cm2: camera-centre jitter under C_init (NaN if not computed).
+        gate_passed: C_init was accepted.
+        votes: (P, M) int64 accumulator Q (OptMatch wins per pair); zeros if not run.
+        copresent: (P, M) int64 OptMatch frames in which the pair was co-visible.
+        optmatch_frames: number of frames OptMatch ran on.
+        rejected: pairs dropped by the reprojection test, with their score (metres).
+        completed: pairs added by the completion step (step 5).
+    """
+
+    path: Literal["c_init", "optmatch", "none"]
+    lidar_ids: np.ndarray
+    camera_ids: np.ndarray
+    similarity: np.ndarray
+    c_init: tuple[Pair, ...]
+    gate_translation_var_cm2: float
+    gate_passed: bool
+    votes: np.ndarray
+    copresent: np.ndarray
+    optmatch_frames: int
+    rejected: tuple[tuple[int, int, float], ...]
+    completed: tuple[Pair, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class PcmResult:
+    """PCM output for one camera.
+
+    Attributes:
+        camera_id: the camera.
+        associations: matched (LiDAR track, camera track) pairs, sorted. ``cost`` is the
+            pair's smoothed reprojection error in metres at the person's depth;
+            ``confidence`` the fraction of its co-visible frames with an error below
+            ``rejection.max_reproj_m``.
+        trajectory: coarse ``wTc`` per camera frame (camera clock), ``valid`` where the
+            PnP pose is trusted; NaN where there is no pose.
+        reproj_rms_px: (F,) RMS reprojection error of each frame's pose, pixels (NaN where
+            no pose).
+        status: overall outcome.
+        diagnostics: how the result came about.
+        time_offset_s: estimated clock offset, added to the camera stamps to get LiDAR time
+            (``trajectory.timestamps_s`` stay on the camera clock).
+        offset: details of that estimate.
+    """
+
+    camera_id: str
+    associations: tuple[Association, ...]
+    trajectory: CameraTrajectory
+    reproj_rms_px: np.ndarray
+    status: PcmStatus
+    diagnostics: PcmDiagnostics
+    time_offset_s: float = 0.0
+    offset: OffsetEstimate = NO_OFFSET
+
+    def pairs(self) -> set[Pair]:
+        """The associations as a set of (lidar_track, camera_track)."""
+        return {(a.lidar_track, a.camera_track) for a in self.associations}
+
+
+@functools.lru_cache(maxsize=4)
+def _load_body_model(name: str):
+    from freecap_graph.body.model import load_body_model
+
+    return load_body_model(name)
+
+
+# --- accumulators -----------------------------------------------------------------------
+
+class _Grid:
+    """int64 matrices over (LiDAR id, camera id) that grow as new ids appear."""
+
+    def __init__(self, names: tuple[str, ...]) -> None:
+        self._l: dict[int, int] = {}
+        self._c: dict[int, int] = {}
+        self._a = {n: np.zeros((0, 0), np.int64) for n in names}
+
+    def _rows(self, ids, table: dict[int, int]) -> np.ndarray:
+        out = np.empty(len(ids), np.int64)
+        for k, v in enumerate(np.asarray(ids).tolist()):
+            r = table.get(v)
+            if r is None:
+                r = table[v] = len(table)
+            out[k] = r
+        return out
+
+    def _fit(self) -> None:
+        P, M = len(self._l), len(self._c)
+        for n, a in self._a.items():
+            if a.shape != (P, M):
+                b = np.zeros((max(P, a.shape[0]), max(M, a.shape[1])), np.int64)
+                b[:a.shape[0], :a.shape[1]] = a
+                self._a[n] = b
+
+    def add(self, name: str, lids, cids, values: np.ndarray) -> None:
+        """Add a (len(lids), len(cids)) matrix."""
+        r, c = self._rows(lids, self._l), self._rows(cids, self._c)
+        self._fit()
+        if len(r) and len(c):
+            self._a[name][np.ix_(r, c)] += values
+
+    def add_pairs(self, name: str, lids, cids) -> None:
+        """Add 1 at each (lids[k], cids[k])."""
+        r, c = self._rows(lids, self._l), self._rows(cids, self._c)
+        self._fit()
+        np.add.at(self._a[name], (r, c), 1)
+
+    def get(self, name: str, lids, cids) -> np.ndarray:
+        """(len(lids), len(cids)) values, 0 for ids never added."""
+        a = self._a[name]
+        r = np.array([self._l.get(v, -1) for v in np.asarray(lids).tolist()], np.int64)
+        c = np.array([self._c.get(v, -1) for v in np.asarray(cids).tolist()], np.int64)
+        out = np.zeros((len(r), len(c)), np.int64)
+        rr, cc = r >= 0, c >= 0
+        if rr.any() and cc.any():
+            out[np.ix_(rr, cc)] = a[np.ix_(r[rr], c[cc])]
+        return out
+
+
+class _Presence:
+    """Which track ids are present in which frames (a growable bool matrix)."""
+
+    def __init__(self) -> None:
+        self.rows: dict[int, int] = {}
+        self._a = np.zeros((0, 256), bool)
+        self.num_frames = 0
+        self.per_frame: list[np.ndarray] = []
+
+    def add(self, ids: np.ndarray, present: np.ndarray) -> None:
+        """Append frames: ``present`` is (len(ids), F_new) bool."""
+        F0, Fn = self.num_frames, present.shape[1]
+        for v in ids.tolist():
+            if v not in self.rows:
+                self.rows[v] = len(self.rows)
+        R, cap = len(self.rows), self._a.shape[1]
+        while cap < F0 + Fn:
+            cap *= 2
+        if self._a.shape != (R, cap):
+            b = np.zeros((max(R, self._a.shape[0]), cap), bool)
+            b[:self._a.shape[0], :self._a.shape[1]] = self._a
+            self._a = b
+        r = np.array([self.rows[v] for v in ids.tolist()], np.int64)
+        if len(r):
+            self._a[r, F0:F0 + Fn] = present
+        for k in range(Fn):
+            self.per_frame.append(ids[present[:, k]])
+        self.num_frames += Fn
+
+    def dense(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sorted ids present in at least one frame and their (len(ids), F) matrix."""
+        ids = np.array(sorted(self.rows), np.int64)
+        if len(ids) == 0:
+            return ids, np.zeros((0, self.num_frames), bool)
+        r = np.array([self.rows[v] for v in ids.tolist()], np.int64)
+        m = self._a[r, :self.num_frames]
+        keep = m.any(axis=1)
+        return ids[keep], m[keep]
+
+
+@dataclass(frozen=True, eq=False)
+class _PairEval:
+    """Per-frame poses for a set of pairs and each pair's per-frame error.
+
+    Attributes:
+        pairs: the (sorted) pairs. status: (F,) int8 pose status (0 ok; -1 no pair present).
+        R_cw, t_cw: (F, 3, 3), (F, 3). rms_px, mean_err_m: (F,).
+        err_m: (n, F) each pair's error, metres at depth (NaN where absent / unusable).
+    """
+
+    pairs: tuple[Pair, ...]
+    status: np.ndarray
+    R_cw: np.ndarray
+    t_cw: np.ndarray
+    rms_px: np.ndarray
+    mean_err_m: np.ndarray
+    err_m: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == 0
+
+
+def running_median(x: np.ndarray, window: int) -> np.ndarray:
+    """Running median along axis 0 with a centred odd window, edges padded by repetition."""
+    if window <= 1 or len(x) == 0:
+        return x.copy()
+    h = window // 2
+    pad = [(h, h)] + [(0, 0)] * (x.ndim - 1)
+    xp = np.pad(x, pad, mode="edge")
+    return np.median(sliding_window_view(xp, window, axis=0), axis=-1)
+
+
+class PcmCore:
+    """Incremental state of PCM for one camera (shared by batch and streaming).
+
+    Aligned frames are added with :meth:`ingest` (in stream order); :meth:`decide` runs
+    steps 1-4 on everything so far and :meth:`build_result` makes the
+    :class:`PcmResult`. Per-frame poses are cached per (frame, pairs present), so deciding
+    again after new frames only computes what changed.
+
+    Args:
+        camera_id: the camera's id.
+        intrinsics: its intrinsics (keypoints are undistorted during alignment).
+        params: PCM parameters.
+        body_model: body model for OptMatch's body-pose error; ``None`` loads
+            ``optmatch.body_model`` on first use (not needed when ``lambda0 == 0``).
+    """
+
+    def __init__(self, camera_id: str, intrinsics: CameraIntrinsics, params: PcmParams,
+                 body_model=None, offset: OffsetEstimate = NO_OFFSET) -> None:
+        self.camera_id = camera_id
+        self.offset = offset
+        self.intrinsics = intrinsics
+        self.K = intrinsics.K
+        self.params = params
+        self._body_model = body_model
+        self._body_joints: BodyPoseJoints | None = None
+        self._chunks: list[CameraFrames] = []
+        self._starts: list[int] = []
+        self._times: list[np.ndarray] = []
+        self.num_frames = 0
+        self.grid = _Grid(("sim_q", "sim_n", "votes", "copresent"))
+        self.matches: dict[int, FrameMatch] = {}
+        self._pose_cache: dict[tuple, tuple] = {}
+        self._params_other: PcmParams | None = None
+        self.lidar_presence = _Presence()
+        self.camera_presence = _Presence()
+
+    # -- ingestion -----------------------------------------------------------------------
+    def ingest(self, cf: CameraFrames, camera_stamps_s: np.ndarray | None = None) -> range:
+        """Add aligned camera frames (the next ones in the stream); returns their indices.
+
+        Args:
+            cf: the frames, aligned on the LiDAR clock (camera stamps + offset).
+            camera_stamps_s: their stamps on the camera's own clock, for the trajectory
+                (default ``cf.timestamps_s``).
+        """
+        if cf.num_frames == 0:
+            return range(self.num_frames, self.num_frames)
+        sim, valid = frame_cosine_similarity(normalise_body_pose(cf.lidar_bp),
+                                             normalise_body_pose(cf.camera_bp))
+        q, n = quantise_sum(sim, valid)
+        self.grid.add("sim_q", cf.lidar_ids, cf.camera_ids, q)
+        self.grid.add("sim_n", cf.lidar_ids, cf.camera_ids, n)
+        k = self.params.pnp.min_pair_points
+        start = self.num_frames
+        lp = np.isfinite(cf.X).all(axis=-1).sum(axis=-1) >= k            # (P, F)
+        cp = np.isfinite(cf.x).all(axis=-1).sum(axis=-1) >= k            # (M, F)
+        self.lidar_presence.add(cf.lidar_ids, lp)
+        self.camera_presence.add(cf.camera_ids, cp)
+        self._chunks.append(cf)
+        self._starts.append(start)
+        self._times.append(cf.timestamps_s if camera_stamps_s is None
+                           else np.asarray(camera_stamps_s, np.float64))
+        self.num_frames += cf.num_frames
+        return range(start, self.num_frames)
+
+    def _locate(self, f: int) -> tuple[CameraFrames, int]:
+        c = bisect.bisect_right(self._starts, f) - 1
+        return self._chunks[c], f - self._starts[c]
+
+    def frame_inputs(self, f: int) -> FrameInputs:
+        cf, local = self._locate(f)
+        return frame_inputs(cf, local, self.params)
+
+    def frame_time(self, f: int) -> float:
+        cf, local = self._locate(f)
+        return float(cf.timestamps_s[local])
+
+    def timestamps(self) -> np.ndarray:
+        """(F,) frame stamps on the camera's clock."""
+        return np.concatenate(self._times) if self._times else np.zeros(0)
+
+    def body_joints(self) -> BodyPoseJoints | None:
+        if self.params.optmatch.lambda0 <= 0:
+            return None
+        if self._body_joints is None:
+            model = self._body_model
+            if model is None:
+                model = _load_body_model(self.params.optmatch.body_model)
+            self._body_joints = BodyPoseJoints(model)
+        return self._body_joints
+
+    # -- OptMatch ------------------------------------------------------------------------
+    def optmatch_due(self, f: int) -> bool:
+        return f % self.params.optmatch.stride_frames == 0
+
+    def run_optmatch(self, f: int, fi: FrameInputs | None = None,
+                     body_frame: BodyPoseFrame | None = None) -> FrameMatch:
+        """OptMatch at frame ``f`` (cached); its winning pairs vote into Q."""
+        fm = self.matches.get(f)
+        if fm is not None:
+            return fm
+        fi = self.frame_inputs(f) if fi is None else fi
+        fm = optmatch_frame(fi, self.K, self.params, self.body_joints(), body_frame=body_frame)
+        self.matches[f] = fm
+        if len(fm.candidates):
+            self.grid.add_pairs("copresent", fm.candidates[:, 0], fm.candidates[:, 1])
+        if len(fm.pairs):
+            self.grid.add_pairs("votes", fm.pairs[:, 0], fm.pairs[:, 1])
+        return fm
+
+    def ensure_optmatch(self, frames: range | None = None) -> None:
+        """OptMatch on every due frame not done yet (body poses posed in one batch)."""
+        todo = [f for f in (range(self.num_frames) if frames is None else frames)
+                if self.optmatch_due(f) and f not in self.matches]
+        if not todo:
+            return
+        fis = [self.frame_inputs(f) for f in todo]
+        bj = self.body_joints()
+        bpfs = body_pose_frames(fis, bj) if bj is not None else [None] * len(fis)
+        for f, fi, bpf in zip(todo, fis, bpfs):
+            self.run_optmatch(f, fi, bpf)
+
+    # -- presence ------------------------------------------------------------------------
+    def presence(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Sorted ids present in any frame and their (P, F), (M, F) presence matrices."""
+        lids, pl = self.lidar_presence.dense()
+        cids, pc = self.camera_presence.dense()
+        return lids, cids, pl, pc
+
+    # -- per-frame poses -----------------------------------------------------------------
+    def _gather(self, pairs: tuple[Pair, ...], frames: np.ndarray):
+        """(n, len(frames), J, .) LiDAR joints and keypoints of each pair at ``frames``."""
+        n = len(pairs)
+        J = self._chunks[0].X.shape[2]
+        Xp = np.full((n, len(frames), J, 3), np.nan)
+        xp = np.full((n, len(frames), J, 2), np.nan)
+        xfp = np.full((n, len(frames), J, 2), np.nan)
+        la = np.array([a for a, _ in pairs], np.int64)
+        ca = np.array([b for _, b in pairs], np.int64)
+        chunk_of = np.searchsorted(np.asarray(self._starts), frames, side="right") - 1
+        for c in np.unique(chunk_of).tolist():
+            cf = self._chunks[c]
+            sel = np.flatnonzero(chunk_of == c)
+            local = frames[sel] - self._starts[c]
+            ri = np.searchsorted(cf.lidar_ids, la)
+            ri_ok = (ri < len(cf.lidar_ids)) & (cf.lidar_ids[np.minimum(ri, len(cf.lidar_ids) - 1)]
+                                                == la) if len(cf.lidar_ids) else np.zeros(n, bool)
+            ci = np.searchsorted(cf.camera_ids, ca)
+            ci_ok = (ci < len(cf.camera_ids)) & (cf.camera_ids[np.minimum(
+                ci, len(cf.camera_ids) - 1)] == ca) if len(cf.camera_ids) else np.zeros(n, bool)
+            for k in range(n):
+                if ri_ok[k]:
+                    Xp[k, sel] = cf.X[ri[k], local]
+                if ci_ok[k]:
+                    xp[k, sel] = cf.x[ci[k], local]
+                    xfp[k, sel] = cf.xf[ci[k], local]
+        return Xp, xp, xfp
+
+    def _params_for(self, refine: bool) -> PcmParams:
+        if refine == self.params.pnp.refine_lm:
+            return self.params
+        if self._params_other is None:
+            self._params_other = dataclasses.replace(self.params, pnp=dataclasses.replace(
+                self.params.pnp, refine_lm=refine))
+        return self._params_other
+
+    def evaluate(self, pairs: list[Pair], lids: np.ndarray, cids: np.ndarray,
+                 pl: np.ndarray, pc: np.ndarray, frames: np.ndarray | None = None,
+                 refine: bool | None = None) -> _PairEval:
+        """Per-frame poses of ``pairs`` and each pair's per-frame error (metres).
+
+        Only ``frames`` (sorted indices; default all) are posed; the others come back with
+        status -1 and NaN. ``refine`` (default ``pnp.refine_lm``) runs the LM refinement;
+        the decision's intermediate evaluations skip it and only the final one refines.
+        """
+        refine = self.params.pnp.refine_lm if refine is None else bool(refine)
+        pairs_t = tuple(sorted(pairs))
+        F = self.num_frames
+        n = len(pairs_t)
+        status = np.full(F, -1, np.int8)
+        R = np.full((F, 3, 3), np.nan)
+        t = np.full((F, 3), np.nan)
+        rms = np.full(F, np.nan)
+        mean_err = np.full(F, np.nan)
+        err = np.full((n, F), np.nan)
+        if n == 0:
+            return _PairEval(pairs_t, status, R, t, rms, mean_err, err)
+        r = np.searchsorted(lids, [a for a, _ in pairs_t])
+        c = np.searchsorted(cids, [b for _, b in pairs_t])
+        present = pl[r] & pc[c]                                             # (n, F)
+        fr = np.arange(F) if frames is None else np.asarray(frames, np.int64)
+        fr = fr[present[:, fr].any(axis=0)]
+        keys, missing = {}, []
+        for f in fr.tolist():
+            key = (f, tuple(pairs_t[k] for k in np.flatnonzero(present[:, f]).tolist()), refine)
+            keys[f] = key
+            if key not in self._pose_cache:
+                missing.append(f)
+        if missing:
+            self._compute(pairs_t, np.asarray(missing, np.int64), present, keys, refine)
+        for f, key in keys.items():
+            st, Rf, tf, rf, mf, ef = self._pose_cache[key][:6]
+            status[f], R[f], t[f], rms[f], mean_err[f] = st, Rf, tf, rf, mf
+            err[present[:, f], f] = ef
+        return _PairEval(pairs_t, status, R, t, rms, mean_err, err)
+
+    def _compute(self, pairs_t: tuple[Pair, ...], frames: np.ndarray, present: np.ndarray,
+                 keys: dict, refine: bool) -> None:
+        """Pose ``frames`` for ``pairs_t`` and cache each frame under ``keys[f]``.
+
+        Cache records are ``(status, R_cw, t_cw, rms_px, mean_err_m, pair_err_m, used,
+        flipped)`` over the pairs present at that frame. A refined pose starts from the
+        cached unrefined one of the same frame and pairs where there is one (exactly the
+        same result, one PnP and the flip/outlier steps fewer)."""
+        Xp, xp, xfp = self._gather(pairs_t, frames)
+        pres = present[:, frames]
+        groups = [(np.arange(len(frames)), None)]
+        if refine:
+            base = [(f, keys[f][1], False) for f in frames.tolist()]
+            has = np.array([b in self._pose_cache for b in base], bool)
+            if has.any():
+                n = len(pairs_t)
+                st = np.zeros(int(has.sum()), np.int8)
+                R0 = np.full((len(st), 3, 3), np.nan)
+                t0 = np.full((len(st), 3), np.nan)
+                use0 = np.zeros((n, len(st)), bool)
+                flip0 = np.zeros((n, len(st)), bool)
+                for i, j in enumerate(np.flatnonzero(has).tolist()):
+                    rec = self._pose_cache[base[j]]
+                    sel = pres[:, j]
+                    st[i], R0[i], t0[i] = rec[0], rec[1], rec[2]
+                    use0[sel, i], flip0[sel, i] = rec[6], rec[7]
+                init = FramePoses(st, R0, t0, np.zeros(len(st)), np.zeros(len(st)),
+                                  np.zeros((n, len(st))), use0, flip0)
+                groups = [(np.flatnonzero(has), init), (np.flatnonzero(~has), None)]
+        params = self._params_for(refine)
+        for idx, init in groups:
+            if len(idx) == 0:
+                continue
+            fp = frame_poses(Xp[:, idx], xp[:, idx], xfp[:, idx], pres[:, idx], self.K, params,
+                             init=init)
+            for i, j in enumerate(idx.tolist()):
+                f = int(frames[j])
+                sel = pres[:, j]
+                self._pose_cache[keys[f]] = (
+                    int(fp.status[i]), fp.R_cw[i], fp.t_cw[i], float(fp.rms_px[i]),
+                    float(fp.mean_err_m[i]), fp.pair_err_m[sel, i], fp.pair_used[sel, i],
+                    fp.pair_flipped[sel, i])
+
+    def frame_pose(self, f: int, pairs: list[Pair]) -> tuple[tuple[Pair, ...], tuple] | None:
+        """Pose of frame ``f`` from those ``pairs`` present in it (cached, like
+        :meth:`evaluate`): ``(present_pairs, (status, R_cw, t_cw, rms_px, mean_err_m,
+        pair_err_m))`` or None when no pair is present."""
+        ls = set(self.lidar_presence.per_frame[f].tolist())
+        cs = set(self.camera_presence.per_frame[f].tolist())
+        sub = tuple(sorted((a, b) for a, b in pairs if a in ls and b in cs))
+        if not sub:
+            return None
+        refine = self.params.pnp.refine_lm
+        key = (f, sub, refine)
+        if key not in self._pose_cache:
+            present = np.zeros((len(sub), f + 1), bool)
+            present[:, f] = True
+            self._compute(sub, np.array([f], np.int64), present, {f: key}, refine)
+        return sub, self._pose_cache[key][:6]
+
+    def _dense_tracks(self, lids: np.ndarray, cids: np.ndarray):
+        """(P, F, J, 3) LiDAR joints and (M, F, J, 2) keypoints (detected, mirrored) of the
+        given tracks over all frames (NaN where absent)."""
+        F = self.num_frames
+        J = self._chunks[0].X.shape[2]
+        X = np.full((len(lids), F, J, 3), np.nan)
+        x = np.full((len(cids), F, J, 2), np.nan)
+        xf = np.full((len(cids), F, J, 2), np.nan)
+        for cf, start in zip(self._chunks, self._starts):
+            sl = slice(start, start + cf.num_frames)
+            if len(cf.lidar_ids):
+                ri = np.searchsorted(cf.lidar_ids, lids)
+                ok = (ri < len(cf.lidar_ids)) & (cf.lidar_ids[np.minimum(
+                    ri, len(cf.lidar_ids) - 1)] == lids)
+                X[ok, sl] = cf.X[ri[ok]]
+            if len(cf.camera_ids):
+                ci = np.searchsorted(cf.camera_ids, cids)
+                ok = (ci < len(cf.camera_ids)) & (cf.camera_ids[np.minimum(
+                    ci, len(cf.camera_ids) - 1)] == cids)
+                x[ok, sl] = cf.x[ci[ok]]
+                xf[ok, sl] = cf.xf[ci[ok]]
+        return X, x, xf
+
+    def completion_costs(self, ev: _PairEval, lids: np.ndarray, cids: np.ndarray,
+                         pl: np.ndarray, pc: np.ndarray) -> np.ndarray:
+        """(P, M) median per-frame error (metres at depth) of every LiDAR track against every
+        camera track under the poses of ``ev``, over the frames where the pose is valid and
+        both are present; NaN with fewer than ``rejection.min_frames`` such frames."""
+        P, M = len(lids), len(cids)
+        out = np.full((P, M), np.nan)
+        ok = ev.ok & (ev.mean_err_m <= self.params.pnp.max_pose_err_m)
+        if P == 0 or M == 0 or not ok.any():
+            return out
+        fr = np.flatnonzero(ok)
+        X, x, xf = self._dense_tracks(lids, cids)
+        uv, z = project_per_frame(ev.R_cw[fr], ev.t_cw[fr], self.K, X[:, fr])   # (P, f, J, .)
+        fX = np.isfinite(X[:, fr]).all(axis=-1)
+        good = fX & (z > 0)
+        nz = good.sum(axis=-1)
+        depth = np.divide(np.where(good, z, 0.0).sum(axis=-1), nz, out=np.full(nz.shape, np.nan),
+                          where=nz > 0)
+        scale = depth / focal_px(self.K)                                       # (P, f)
+        kmin = self.params.pnp.min_pair_points
+        for m in range(M):
+            sel = pc[m, fr]
+            if sel.sum() < self.params.rejection.min_frames:
+                continue
+            e_best = None
+            us = uv[:, sel]                                                    # (P, s, J, 2)
+            for xx in (x[m, fr][sel], xf[m, fr][sel]):
+                d = np.sqrt((us[..., 0] - xx[None, ..., 0]) ** 2
+                            + (us[..., 1] - xx[None, ..., 1]) ** 2)            # (P, s, J)
+                v = np.isfinite(d)
+                n = v.sum(axis=-1)
+                e = np.divide(np.where(v, d, 0.0).sum(axis=-1), n, out=np.full(n.shape, np.inf),
+                              where=n >= kmin) * scale[:, sel]
+                e_best = e if e_best is None else np.fmin(e_best, e)
+                if not self.params.keypoints.try_flip:
+                    break
+            e_best = np.where(np.isfinite(e_best) & pl[:, fr][:, sel], e_best, np.nan)
+            cnt = np.isfinite(e_best).sum(axis=1)
+            med = np.full(P, np.nan)
+            has = cnt >= self.params.rejection.min_frames
+            if has.any():
+                med[has] = np.nanmedian(e_best[has], axis=1)
+            out[:, m] = med
+        return out
+
+    def pair_scores(self, ev: _PairEval, strict: bool = True
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Smoothed error (metres), confidence and rejection flag of each pair.
+
+        A pair with fewer than ``rejection.min_frames`` posed frames is rejected when
+        ``strict``, else left for a later, full evaluation to judge."""
+        rp = self.params.rejection
+        n = len(ev.pairs)
+        score = np.full(n, np.nan)
+        conf = np.zeros(n)
+        reject = np.zeros(n, bool)
+        for k in range(n):
+            e = ev.err_m[k][np.isfinite(ev.err_m[k])]
+            if len(e) < rp.min_frames:
+                reject[k] = strict
+                if len(e):
+                    score[k] = float(np.mean(e))
+                continue
+            score[k] = float(np.mean(running_median(e, rp.smoothing_window_frames)))
+            conf[k] = float(np.mean(e <= rp.max_reproj_m))
+            reject[k] = not score[k] <= rp.max_reproj_m
+        return score, conf, reject
+
+    def jitter_cm2(self, ev: _PairEval) -> float:
+        """Variance of the camera centre about its running median (cm^2); inf if < 3 poses."""
+        ok = ev.ok
+        if ok.sum() < 3:
+            return float("inf")
+        c = -np.einsum("fji,fj->fi", ev.R_cw[ok], ev.t_cw[ok])
+        w = min(self.params.gate.window_frames, len(c) if len(c) % 2 else len(c) - 1)
+        res = c - running_median(c, w)
+        return float(np.mean(np.sum(res ** 2, axis=1)) * 1e4)
+
+    # -- decision ------------------------------------------------------------------------
+    def c_init(self, lids, cids, pl, pc) -> tuple[np.ndarray, list[Pair]]:
+        """Mean similarity matrix and the initial matching C_init."""
+        p = self.params
+        S = mean_similarity(self.grid.get("sim_q", lids, cids),
+                            self.grid.get("sim_n", lids, cids), p.similarity.min_common_frames)
+        return S, self._assign(-S, -p.similarity.min_cosine, lids, cids, pl, pc)
+
+    def q_matching(self, lids, cids, pl, pc) -> tuple[np.ndarray, np.ndarray, list[Pair]]:
+        """Votes Q, co-presence and the Hungarian on Q (OptMatch frames so far)."""
+        om = self.params.optmatch
+        votes = self.grid.get("votes", lids, cids)
+        cop = self.grid.get("copresent", lids, cids)
+        ok = (votes >= om.min_votes) & (votes >= om.min_vote_fraction * cop)
+        cand = self._assign(np.where(ok, -votes.astype(np.float64), np.inf), 0.0, lids, cids,
+                            pl, pc)
+        return votes, cop, cand
+
+    def _assign(self, cost, max_cost, lids, cids, pl, pc, existing=None) -> list[Pair]:
+        if cost.size == 0:
+            return []
+        ap = self.params.assignment
+        rc = assign_tracks(cost, max_cost, pl, pc, ap.max_fragment_overlap_frames,
+                           ap.allow_fragments, existing)
+        return sorted((int(lids[r]), int(cids[c])) for r, c in rc)
+
+    def _reject(self, pairs, lids, cids, pl, pc, frames: np.ndarray | None = None,
+                refine: bool | None = None, strict: bool = True):
+        """Evaluate ``pairs`` on ``frames`` (default all) and drop those that fail the
+        rejection test; returns (kept pairs, their evaluation, rejected with scores)."""
+        ev = self.evaluate(pairs, lids, cids, pl, pc, frames, refine=refine)
+        score, _, rej = self.pair_scores(ev, strict)
+        rejected = [(a, b, float(sc)) for (a, b), sc, r in zip(ev.pairs, score, rej) if r]
+        if not rej.any():
+            return list(ev.pairs), ev, rejected
+        keep = [pr for pr, r in zip(ev.pairs, rej) if not r]
+        return keep, self.evaluate(keep, lids, cids, pl, pc, frames, refine=refine), rejected
+
+    def decide(self) -> _Decision:
+        """Steps 1-4 on all frames so far."""
+        p = self.params
+        lids, cids, pl, pc = self.presence()
+        S, c_init = self.c_init(lids, cids, pl, pc)
+        jitter, gate_ok = float("nan"), False
+        if c_init and p.gate.enabled:
+            gate_frames = np.arange(0, self.num_frames, p.gate.stride_frames)
+            ev = self.evaluate(c_init, lids, cids, pl, pc, gate_frames, refine=False)
+            _, _, rej = self.pair_scores(ev)
+            jitter = self.jitter_cm2(ev)
+            gate_ok = bool(jitter <= p.gate.translation_var_cm2 and not rej.any())
+        votes = np.zeros((len(lids), len(cids)), np.int64)
+        cop = votes.copy()
+        rejected: list[tuple[int, int, float]] = []
+        if gate_ok:
+            path, cand = "c_init", c_init
+        elif len(lids) == 0 or len(cids) == 0:
+            path, cand = "none", []
+        else:
+            path = "optmatch"
+            self.ensure_optmatch()
+            votes, cop, cand = self.q_matching(lids, cids, pl, pc)
+        # rejection and completion on every rejection.stride_frames-th frame, unrefined;
+        # then the final pairs on every frame, refined, with a last (strict) rejection
+        sub = np.arange(0, self.num_frames, p.rejection.stride_frames)
+        kept, ev_sub, rej1 = self._reject(cand, lids, cids, pl, pc, sub, refine=False,
+                                          strict=False)
+        rejected += rej1
+        added: list[Pair] = []
+        more = kept
+        if p.assignment.complete and kept:
+            C = self.completion_costs(ev_sub, lids, cids, pl, pc)
+            C[S < p.similarity.min_cosine] = np.nan   # body poses must not disagree
+            li = {int(v): k for k, v in enumerate(lids)}
+            ci = {int(v): k for k, v in enumerate(cids)}
+            for a, b, _ in rejected:           # a rejected pair is not proposed again
+                C[li[a], ci[b]] = np.nan
+            existing = [(li[a], ci[b]) for a, b in kept]
+            more = self._assign(C, p.rejection.max_reproj_m, lids, cids, pl, pc, existing)
+            added = sorted(set(more) - set(kept))
+        final, ev_final, rej2 = self._reject(more, lids, cids, pl, pc)
+        rejected += rej2
+        diag = PcmDiagnostics(
+            path=path, lidar_ids=lids, camera_ids=cids, similarity=S,
+            c_init=tuple(c_init), gate_translation_var_cm2=jitter, gate_passed=gate_ok,
+            votes=votes, copresent=cop, optmatch_frames=len(self.matches),
+            rejected=tuple(rejected), completed=tuple(pr for pr in added if pr in set(final)))
+        return _Decision(tuple(final), ev_final, diag)
+
+    def result(self) -> PcmResult:
+        """Decide on all frames so far and build the :class:`PcmResult`."""
+        return self.build_result(self.decide())
+
+    def build_result(self, d: _Decision) -> PcmResult:
+        p = self.params
+        F = self.num_frames
+        ev = d.eval
+        ok = ev.ok
+        wTc = np.full((F, 4, 4), np.nan)
+        Rt = np.transpose(ev.R_cw[ok], (0, 2, 1))
+        wTc[ok, :3, :3] = Rt
+        wTc[ok, :3, 3] = -np.einsum("fij,fj->fi", Rt, ev.t_cw[ok])
+        wTc[ok, 3] = (0.0, 0.0, 0.0, 1.0)
+        valid = ok & (ev.mean_err_m <= p.pnp.max_pose_err_m)
+        rms = np.where(ok, ev.rms_px, np.nan)
+        score, conf, _ = self.pair_scores(ev)
+        assoc = tuple(Association(int(a), int(b), float(s), float(c))
+                      for (a, b), s, c in zip(ev.pairs, score, conf))
+        lids, cids = d.diagnostics.lidar_ids, d.diagnostics.camera_ids
+        if F == 0:
+            status = PcmStatus.NO_FRAMES
+        elif len(cids) == 0:
+            status = PcmStatus.NO_CAMERA_PEOPLE
+        elif len(lids) == 0:
+            status = PcmStatus.NO_LIDAR_PEOPLE
+        elif not assoc:
+            status = PcmStatus.NO_MATCHES
+        else:
+            status = PcmStatus.OK
+        return PcmResult(self.camera_id, assoc, CameraTrajectory(self.timestamps(), wTc, valid),
+                         rms, status, d.diagnostics, self.offset.offset_s, self.offset)
+
+
+@dataclass(frozen=True, eq=False)
+class _Decision:
+    pairs: tuple[Pair, ...]
+    eval: _PairEval
+    diagnostics: PcmDiagnostics
+
+
+# --- batch entry points -------------------------------------------------------------------
+
+def run_pcm(lidar: LidarPeople, camera: CameraStream, params: PcmParams | None = None,
+            body_model=None) -> PcmResult:
+    """PCM for one camera over a whole recording (batch).
+
+    Args:
+        lidar: LiDAR people (world frame).
+        camera: the camera stream (intrinsics and 2D people).
+        params: PCM parameters (default: ``PcmParams()`` = ``configs/matching/pcm.yaml``).
+        body_model: for OptMatch's body-pose error (default: load ``optmatch.body_model``
+            when needed).
+
+    Returns:
+        The camera's :class:`PcmResult`. Bad or missing data never raise: they show in
+        ``status``, in empty associations and in invalid trajectory frames.
+    """
+    params = params or PcmParams()
+    est = estimate_time_offset(lidar, camera.people, params)
+    core = PcmCore(camera.camera_id, camera.intrinsics, params, body_model, est)
+    people = shift_camera(camera.people, est.offset_s)
+    core.ingest(align_camera_frames(lidar, people, camera.intrinsics, params),
+                camera.people.timestamps_s)
+    return core.result()
+
+
+def run_pcm_session(session: Session, params: PcmParams | None = None, body_model=None
+                    ) -> dict[str, PcmResult]:
+    """:func:`run_pcm` for every camera of a session, keyed by camera id."""
+    params = params or PcmParams()
+    return {cam.camera_id: run_pcm(session.lidar_people, cam, params, body_model)
+            for cam in session.cameras}

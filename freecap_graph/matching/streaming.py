@@ -1,0 +1,314 @@
+"""Online PCM: associations and coarse camera poses updated as frames arrive.
+
+:class:`StreamingPCM` takes LiDAR and camera front-end outputs in any chunks (one frame or
+many; track sets may change from chunk to chunk) and processes each camera frame as soon as
+a LiDAR frame at or after its time has arrived, because a camera frame's LiDAR joints are
+interpolated from the two LiDAR frames around it (``alignment.py``). For every processed
+frame it returns a :class:`FrameUpdate` with the pose from the associations current at that
+moment.
+
+The camera's clock offset (``clock.py``) is estimated from its first
+``timing.offset_window_s`` seconds, so processing starts once that window (and LiDAR data
+covering it) has arrived; the first updates then come in one batch.
+
+Associations are re-decided (the batch decision of ``pcm.py`` on everything so far, with
+per-frame poses cached) when
+
+- a track id appears that has not been seen before (a new person, or an id switch),
+- an associated track has been absent for ``streaming.degrade_frames`` frames,
+- an associated pair's reprojection error has stayed above ``streaming.degrade_m`` for
+  ``streaming.degrade_frames`` frames (its cost degraded), or
+- ``streaming.recheck_every_frames`` frames have passed since the last decision.
+
+OptMatch runs on its frames as they arrive, so its votes are always current. At
+:meth:`StreamingPCM.finish` the decision is taken on all frames: the result equals
+:func:`~freecap_graph.matching.pcm.run_pcm` on the same data (tested). The matcher keeps
+every processed frame (for that final decision), so memory grows with the session length.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from freecap_graph.core.skeleton import NUM_BODY_POSE_JOINTS, SMPL24, get_convention
+from freecap_graph.core.types import (
+    Association,
+    CameraIntrinsics,
+    CameraPeople,
+    LidarPeople,
+)
+from freecap_graph.matching.alignment import align_camera_frames
+from freecap_graph.matching.clock import (
+    NO_OFFSET,
+    OffsetEstimate,
+    estimate_time_offset,
+    shift_camera,
+)
+from freecap_graph.matching.params import PcmParams
+from freecap_graph.matching.pcm import PcmCore, PcmResult
+from freecap_graph.matching.pnp import cTw_to_wTc
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameUpdate:
+    """What the streaming matcher knows after processing one camera frame.
+
+    Attributes:
+        frame_index: index of the frame in the camera stream.
+        timestamp_s: its time (camera clock).
+        wTc: (4, 4) coarse camera pose from the current associations (NaN if none).
+        valid: the pose is trusted (as ``CameraTrajectory.valid``).
+        reproj_rms_px: RMS reprojection error of that pose (NaN if none).
+        associations: the associations in force at this frame.
+        rechecked: the associations were re-decided at this frame.
+    """
+
+    frame_index: int
+    timestamp_s: float
+    wTc: np.ndarray
+    valid: bool
+    reproj_rms_px: float
+    associations: tuple[Association, ...]
+    rechecked: bool
+
+
+def _empty_lidar() -> LidarPeople:
+    return LidarPeople(np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 0, 24, 3)),
+                       np.zeros((0, 0, 24)), np.zeros((0, 0, 23, 3)), np.zeros((0, 0), np.int64))
+
+
+class _LidarBuffer:
+    """LiDAR frames received so far, as per-frame (ids, arrays) records."""
+
+    def __init__(self) -> None:
+        self.times: list[float] = []
+        self.frames: list[tuple] = []   # (ids, kp (P,24,3), conf (P,24), bp (P,23,3), npts)
+
+    def push(self, lp: LidarPeople) -> None:
+        for f in range(len(lp.timestamps_s)):
+            t = float(lp.timestamps_s[f])
+            if self.times and not t > self.times[-1]:
+                raise ValueError(f"LiDAR frames must arrive in time order ({t} after "
+                                 f"{self.times[-1]})")
+            has = np.isfinite(lp.keypoints_w[:, f]).any(axis=(1, 2)) | \
+                np.isfinite(lp.body_pose[:, f]).any(axis=(1, 2))
+            self.times.append(t)
+            self.frames.append((lp.track_ids[has], lp.keypoints_w[has, f],
+                                lp.keypoint_conf[has, f], lp.body_pose[has, f],
+                                lp.num_points[has, f]))
+
+    def people(self, i0: int, i1: int) -> LidarPeople:
+        """Dense :class:`LidarPeople` of frames i0..i1 (inclusive), union of track ids."""
+        frames = self.frames[i0:i1 + 1]
+        ids = np.unique(np.concatenate([fr[0] for fr in frames])) if frames else \
+            np.zeros(0, np.int64)
+        P, F = len(ids), len(frames)
+        kp = np.full((P, F, SMPL24.num_joints, 3), np.nan)
+        conf = np.zeros((P, F, SMPL24.num_joints))
+        bp = np.full((P, F, NUM_BODY_POSE_JOINTS, 3), np.nan)
+        npts = np.zeros((P, F), np.int64)
+        for f, (fid, k, c, b, n) in enumerate(frames):
+            r = np.searchsorted(ids, fid)
+            kp[r, f], conf[r, f], bp[r, f], npts[r, f] = k, c, b, n
+        return LidarPeople(np.asarray(self.times[i0:i1 + 1], np.float64), ids.astype(np.int64),
+                           kp, conf, bp, npts)
+
+
+class StreamingPCM:
+    """Incremental PCM for one camera (see module docstring).
+
+    Args:
+        camera_id: the camera's id.
+        intrinsics: its intrinsics.
+        convention: 2D keypoint convention of its people (e.g. ``coco17``).
+        params: PCM parameters (default ``PcmParams()``).
+        body_model: body model for OptMatch's body-pose error (default: loaded on use).
+    """
+
+    def __init__(self, camera_id: str, intrinsics: CameraIntrinsics, convention: str,
+                 params: PcmParams | None = None, body_model=None) -> None:
+        self.params = params or PcmParams()
+        get_convention(convention)
+        self.convention = convention
+        self.intrinsics = intrinsics
+        self.core = PcmCore(camera_id, intrinsics, self.params, body_model)
+        self._lidar = _LidarBuffer()
+        self._pending: list[tuple] = []   # (t, ids, kp (M,K,3), bp (M,23,3))
+        self._last_cam_t: float | None = None
+        self._assoc: tuple[Association, ...] = ()
+        self._pairs: list[tuple[int, int]] = []
+        self._seen_l: set[int] = set()
+        self._seen_c: set[int] = set()
+        self._since_check = 0
+        self._absent: dict[tuple[int, int], int] = {}
+        self._bad: dict[tuple[int, int], int] = {}
+        self._finished = False
+        self._offset: OffsetEstimate | None = None
+
+    # -- input ---------------------------------------------------------------------------
+    @property
+    def associations(self) -> tuple[Association, ...]:
+        """The associations currently in force."""
+        return self._assoc
+
+    @property
+    def offset(self) -> OffsetEstimate | None:
+        """The camera clock offset (add to camera stamps for LiDAR time), once estimated;
+        None while its window is still filling."""
+        return self._offset
+
+    def push_lidar(self, lidar: LidarPeople) -> list[FrameUpdate]:
+        """Add LiDAR frames (time order); returns updates for camera frames now ready."""
+        self._check_open()
+        self._lidar.push(lidar)
+        return self._process(final=False)
+
+    def push_camera(self, people: CameraPeople) -> list[FrameUpdate]:
+        """Add camera frames (time order); returns updates for frames already ready."""
+        self._check_open()
+        if people.convention != self.convention:
+            raise ValueError(f"convention {people.convention!r} != {self.convention!r}")
+        for f in range(len(people.timestamps_s)):
+            t = float(people.timestamps_s[f])
+            if self._last_cam_t is not None and not t > self._last_cam_t:
+                raise ValueError(f"camera frames must arrive in time order ({t} after "
+                                 f"{self._last_cam_t})")
+            self._last_cam_t = t
+            has = np.isfinite(people.keypoints_px[:, f, :, :2]).any(axis=(1, 2)) | \
+                np.isfinite(people.body_pose[:, f]).any(axis=(1, 2))
+            self._pending.append((t, people.track_ids[has], people.keypoints_px[has, f],
+                                  people.body_pose[has, f]))
+        return self._process(final=False)
+
+    def finish(self) -> PcmResult:
+        """Process the remaining camera frames and decide on everything (= batch result)."""
+        if not self._finished:
+            self._process(final=True)
+            self._finished = True
+        return self.core.result()
+
+    def _check_open(self) -> None:
+        if self._finished:
+            raise RuntimeError("StreamingPCM.finish() was already called")
+
+    # -- processing ----------------------------------------------------------------------
+    def _fix_offset(self, final: bool) -> bool:
+        """Estimate the clock offset once its window of frames is complete (see clock.py)."""
+        if self._offset is not None:
+            return True
+        tp = self.params.timing
+        if not tp.estimate_offset:
+            self._offset = NO_OFFSET
+            return True
+        if not self._pending:
+            return False
+        end = self._pending[0][0] + tp.offset_window_s
+        t_l = self._lidar.times
+        if not final:
+            if not self._pending[-1][0] > end:
+                return False                       # the window may still grow
+            if not t_l or t_l[-1] < end + tp.max_offset_s + tp.max_interp_span_s:
+                return False                       # LiDAR does not cover it yet
+        n = sum(1 for r in self._pending if r[0] <= end)
+        window = self._camera_people(self._pending[:n])
+        lidar = self._lidar.people(0, len(t_l) - 1) if t_l else _empty_lidar()
+        self._offset = estimate_time_offset(lidar, window, self.params)
+        self.core.offset = self._offset
+        return True
+
+    def _process(self, final: bool) -> list[FrameUpdate]:
+        t_l = self._lidar.times
+        if not self._pending or not self._fix_offset(final):
+            return []
+        off = self._offset.offset_s
+        if final:
+            n_ready = len(self._pending)
+        else:
+            if not t_l:
+                return []
+            last = t_l[-1]
+            n_ready = 0
+            while n_ready < len(self._pending) and self._pending[n_ready][0] + off <= last:
+                n_ready += 1
+        if n_ready == 0:
+            return []
+        ready, self._pending = self._pending[:n_ready], self._pending[n_ready:]
+        stamps = self._camera_people(ready)
+        cam = shift_camera(stamps, off)
+        times = cam.timestamps_s
+        if t_l:
+            tl = np.asarray(t_l)
+            i1 = np.searchsorted(tl, times, side="left")
+            lo = int(max(0, i1.min() - 1))
+            hi = int(min(len(tl) - 1, i1.max()))
+            lidar = self._lidar.people(lo, hi)
+        else:
+            lidar = _empty_lidar()
+        cf = align_camera_frames(lidar, cam, self.intrinsics, self.params,
+                                 frame_offset=self.core.num_frames)
+        frames = self.core.ingest(cf, stamps.timestamps_s)
+        return [self._online(f) for f in frames]
+
+    def _camera_people(self, ready: list[tuple]) -> CameraPeople:
+        ids = np.unique(np.concatenate([r[1] for r in ready]))
+        K = get_convention(self.convention).num_joints
+        M, F = len(ids), len(ready)
+        kp = np.full((M, F, K, 3), np.nan)
+        kp[..., 2] = 0.0
+        bp = np.full((M, F, NUM_BODY_POSE_JOINTS, 3), np.nan)
+        for f, (_, fid, k, b) in enumerate(ready):
+            r = np.searchsorted(ids, fid)
+            kp[r, f], bp[r, f] = k, b
+        return CameraPeople(np.array([r[0] for r in ready], np.float64), ids.astype(np.int64),
+                            kp, self.convention, bp)
+
+    def _online(self, f: int) -> FrameUpdate:
+        core, sp = self.core, self.params.streaming
+        if core.optmatch_due(f):
+            core.run_optmatch(f)
+        lset = set(core.lidar_presence.per_frame[f].tolist())
+        cset = set(core.camera_presence.per_frame[f].tolist())
+        trigger = bool((lset - self._seen_l) or (cset - self._seen_c))
+        self._seen_l |= lset
+        self._seen_c |= cset
+        self._since_check += 1
+        if self._since_check >= sp.recheck_every_frames:
+            trigger = True
+        rec = core.frame_pose(f, self._pairs)
+        errs = {}
+        if rec is not None:
+            for pr, e in zip(rec[0], rec[1][5]):
+                errs[pr] = e
+        for pr in self._pairs:
+            present = pr[0] in lset and pr[1] in cset
+            self._absent[pr] = 0 if present else self._absent.get(pr, 0) + 1
+            e = errs.get(pr, np.nan)
+            self._bad[pr] = self._bad.get(pr, 0) + 1 if (present and not e <= sp.degrade_m) \
+                else 0
+            if self._absent[pr] >= sp.degrade_frames or self._bad[pr] >= sp.degrade_frames:
+                trigger = True
+        if trigger:
+            d = core.decide()
+            res = core.build_result(d)
+            self._assoc = res.associations
+            new_pairs = [(a.lidar_track, a.camera_track) for a in self._assoc]
+            if new_pairs != self._pairs:
+                logger.debug("%s frame %d: associations %s -> %s", core.camera_id, f,
+                             self._pairs, new_pairs)
+            self._pairs = new_pairs
+            self._absent, self._bad = {}, {}
+            self._since_check = 0
+            rec = core.frame_pose(f, self._pairs)
+        t = float(core.frame_time(f))
+        if rec is None or rec[1][0] != 0:
+            return FrameUpdate(f, t, np.full((4, 4), np.nan), False, float("nan"), self._assoc,
+                               trigger)
+        _, R, tt, rms, mean_err, _ = rec[1]
+        return FrameUpdate(f, t, cTw_to_wTc(R, tt),
+                           bool(mean_err <= self.params.pnp.max_pose_err_m), rms, self._assoc,
+                           trigger)

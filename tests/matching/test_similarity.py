@@ -1,0 +1,112 @@
+"""Body-pose similarity (Eq. 1) and the thresholded, fragment-aware Hungarian."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from freecap_graph.matching.similarity import (
+    SIM_QUANTUM,
+    assign_tracks,
+    frame_cosine_similarity,
+    hungarian,
+    mean_similarity,
+    normalise_body_pose,
+    quantise_sum,
+)
+
+
+def _brute_force(cost, max_cost):
+    """Minimum total cost over all partial one-to-one assignments (pairs < max_cost)."""
+    R, C = cost.shape
+    best, best_pairs = 0.0, set()
+    cells = [(r, c) for r in range(R) for c in range(C)
+             if np.isfinite(cost[r, c]) and cost[r, c] < max_cost]
+    for k in range(1, min(R, C) + 1):
+        for combo in itertools.combinations(cells, k):
+            rows = {r for r, _ in combo}
+            cols = {c for _, c in combo}
+            if len(rows) < k or len(cols) < k:
+                continue
+            # leaving a row and a column unmatched costs max_cost in total
+            total = sum(cost[r, c] - max_cost for r, c in combo)
+            if total < best - 1e-12:
+                best, best_pairs = total, set(combo)
+    return best_pairs
+
+
+@pytest.mark.parametrize("shape", [(3, 5), (5, 3), (4, 4), (1, 6)])
+def test_hungarian_rectangular_matches_brute_force(shape):
+    rng = np.random.default_rng(sum(shape))
+    for _ in range(20):
+        cost = rng.uniform(0, 10, shape)
+        cost[rng.uniform(size=shape) < 0.2] = np.inf
+        rows, cols = hungarian(cost, max_cost=6.0)
+        got = set(zip(rows.tolist(), cols.tolist()))
+        assert got == _brute_force(cost, 6.0)
+        assert len(set(rows.tolist())) == len(rows) and len(set(cols.tolist())) == len(cols)
+        assert np.all(cost[rows, cols] < 6.0)
+
+
+def test_hungarian_empty_and_no_match():
+    for shape in [(0, 0), (0, 4), (3, 0)]:
+        rows, cols = hungarian(np.zeros(shape))
+        assert rows.shape == (0,) and cols.shape == (0,)
+    rows, cols = hungarian(np.full((3, 3), 5.0), max_cost=4.0)     # every pair too costly
+    assert len(rows) == 0
+    rows, cols = hungarian(np.full((2, 2), np.nan))                  # all forbidden
+    assert len(rows) == 0
+    with pytest.raises(ValueError):
+        hungarian(np.zeros(3))
+
+
+def test_hungarian_unbounded_is_maximum_cardinality():
+    cost = np.array([[1.0, 2.0], [np.inf, 100.0]])
+    rows, cols = hungarian(cost)
+    assert set(zip(rows.tolist(), cols.tolist())) == {(0, 0), (1, 1)}
+
+
+def test_threshold_prefers_leaving_unmatched():
+    # (0,0)+(1,1) = 2 + 9 = 11 vs (0,1) alone = 1 (one row and column unmatched: 2 * 5/2)
+    cost = np.array([[2.0, 1.0], [np.inf, 9.0]])
+    rows, cols = hungarian(cost, max_cost=5.0)
+    assert set(zip(rows.tolist(), cols.tolist())) == {(0, 1)}
+
+
+def test_assign_tracks_allows_non_overlapping_fragments():
+    F = 10
+    pl = np.ones((2, F), bool)                     # two LiDAR tracks, whole sequence
+    pc = np.zeros((3, F), bool)
+    pc[0, :5] = True                               # camera track 0 then 2: one person
+    pc[2, 5:] = True
+    pc[1] = True
+    cost = np.array([[1.0, 8.0, 1.0], [8.0, 1.0, 8.0]])
+    pairs = assign_tracks(cost, 5.0, pl, pc)
+    assert pairs == [(0, 0), (0, 2), (1, 1)]
+    assert assign_tracks(cost, 5.0, pl, pc, allow_fragments=False) in (
+        [(0, 0), (1, 1)], [(0, 2), (1, 1)])
+    pc[2, 3:] = True                               # now overlapping by two frames
+    assert (0, 2) not in assign_tracks(cost, 5.0, pl, pc, max_overlap_frames=1)
+    assert (0, 2) in assign_tracks(cost, 5.0, pl, pc, max_overlap_frames=2)
+
+
+def test_cosine_similarity_and_mean():
+    rng = np.random.default_rng(0)
+    bp_l = rng.normal(size=(2, 6, 23, 3))
+    bp_c = np.stack([bp_l[1] * 2.0, -bp_l[0]])     # scaled copy and opposite
+    bp_c[0, :2] = np.nan                           # missing frames
+    bp_l[1, 5] = 0.0                               # zero pose: undefined direction
+    sim, valid = frame_cosine_similarity(normalise_body_pose(bp_l), normalise_body_pose(bp_c))
+    assert sim.shape == (6, 2, 2)
+    assert np.allclose(sim[valid[:, 1, 0], 1, 0], 1.0)
+    assert np.allclose(sim[:, 0, 1], -1.0)
+    assert valid[:, 1, 0].sum() == 3 and not valid[5, 1].any()
+    q, n = quantise_sum(sim, valid)
+    S = mean_similarity(q, n, min_count=4)
+    assert n[1, 0] == 3 and np.isnan(S[1, 0])      # too few common frames
+    assert S[0, 1] == pytest.approx(-1.0, abs=10 * SIM_QUANTUM)
+    # order independence of the quantised sums
+    q2, _ = quantise_sum(sim[::-1], valid[::-1])
+    assert np.array_equal(q, q2)

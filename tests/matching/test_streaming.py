@@ -1,0 +1,130 @@
+"""Streaming PCM: same result as batch, and online re-checks on id switches."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from freecap_graph.core.types import CameraPeople, LidarPeople
+from freecap_graph.matching.params import OptMatchParams, PcmParams, TimingParams
+from freecap_graph.matching.pcm import run_pcm
+from freecap_graph.matching.streaming import StreamingPCM
+from tests.matching.synth import make_scene
+
+# a short clock-offset window so that these short streams start producing updates early
+PARAMS = PcmParams(optmatch=OptMatchParams(lambda0=0.0),
+                   timing=TimingParams(offset_window_s=1.0))
+
+
+def _lidar_slice(lp: LidarPeople, a: int, b: int) -> LidarPeople:
+    return LidarPeople(lp.timestamps_s[a:b], lp.track_ids, lp.keypoints_w[:, a:b],
+                       lp.keypoint_conf[:, a:b], lp.body_pose[:, a:b], lp.num_points[:, a:b])
+
+
+def _camera_slice(cp: CameraPeople, a: int, b: int) -> CameraPeople:
+    return CameraPeople(cp.timestamps_s[a:b], cp.track_ids, cp.keypoints_px[:, a:b],
+                        cp.convention, cp.body_pose[:, a:b])
+
+
+def _stream(scene, params, seed):
+    """Feed LiDAR and camera frames in random interleaved chunks."""
+    s = StreamingPCM(scene.camera.camera_id, scene.camera.intrinsics, "coco17", params)
+    rng = np.random.default_rng(seed)
+    lp, cp = scene.lidar, scene.camera.people
+    il = ic = 0
+    Fl, Fc = len(lp.timestamps_s), len(cp.timestamps_s)
+    updates = []
+    while il < Fl or ic < Fc:
+        if il < Fl and (ic >= Fc or rng.random() < 0.3):
+            n = int(rng.integers(1, 4))
+            updates += s.push_lidar(_lidar_slice(lp, il, il + n))
+            il += n
+        else:
+            n = int(rng.integers(1, 9))
+            updates += s.push_camera(_camera_slice(cp, ic, ic + n))
+            ic += n
+    return s, updates
+
+
+def _split_track(scene, m: int, at: int, new_id: int):
+    """Camera track m changes its id to new_id from frame ``at`` on (an id switch)."""
+    cp = scene.camera.people
+    kp = np.concatenate([cp.keypoints_px, cp.keypoints_px[m:m + 1]], axis=0)
+    bp = np.concatenate([cp.body_pose, cp.body_pose[m:m + 1]], axis=0)
+    kp[m, at:, :, :2] = np.nan
+    kp[m, at:, :, 2] = 0.0
+    bp[m, at:] = np.nan
+    kp[-1, :at, :, :2] = np.nan
+    kp[-1, :at, :, 2] = 0.0
+    bp[-1, :at] = np.nan
+    ids = np.concatenate([cp.track_ids, [new_id]]).astype(np.int64)
+    people = CameraPeople(cp.timestamps_s, ids, kp, cp.convention, bp)
+    return dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, people=people))
+
+
+def _assert_same(rb, rs):
+    assert rb.associations == rs.associations
+    assert rb.time_offset_s == rs.time_offset_s and rb.offset == rs.offset
+    assert rb.status == rs.status and rb.diagnostics.path == rs.diagnostics.path
+    assert np.array_equal(rb.trajectory.timestamps_s, rs.trajectory.timestamps_s)
+    assert np.array_equal(rb.trajectory.valid, rs.trajectory.valid)
+    assert np.allclose(rb.trajectory.wTc, rs.trajectory.wTc, atol=1e-9, equal_nan=True)
+    assert np.allclose(rb.reproj_rms_px, rs.reproj_rms_px, atol=1e-9, equal_nan=True)
+    assert np.array_equal(rb.diagnostics.votes, rs.diagnostics.votes)
+
+
+@pytest.mark.parametrize("kind", ["plain", "sync", "single_sensor", "clock_offset"])
+def test_streaming_equals_batch(kind):
+    kw = {"plain": {}, "sync": {"sync_body_pose": True, "noise_px": 1.0},
+          "single_sensor": {"camera_only": 1, "lidar_only": 1, "noise_px": 1.0},
+          "clock_offset": {"clock_offset_s": -0.15, "max_speed_mps": 1.5}}[kind]
+    sc = make_scene(4, 4.0, 20, **kw)
+    rb = run_pcm(sc.lidar, sc.camera, PARAMS)
+    s, updates = _stream(sc, PARAMS, 1)
+    rs = s.finish()
+    _assert_same(rb, rs)
+    assert rb.pairs() == sc.gt_pairs
+    assert [u.frame_index for u in updates] == list(range(len(sc.camera.people.timestamps_s)))
+    assert s.finish() is not rs and s.finish().associations == rs.associations   # idempotent
+    with pytest.raises(RuntimeError):
+        s.push_camera(_camera_slice(sc.camera.people, 0, 1))
+
+
+def test_streaming_rechecks_on_id_switch():
+    sc = make_scene(3, 6.0, 21)
+    m = 0
+    old_id = int(sc.camera.people.track_ids[m])
+    lid = next(a for a, c in sc.gt_pairs if c == old_id)
+    sc = _split_track(sc, m, at=90, new_id=99)
+    rb = run_pcm(sc.lidar, sc.camera, PARAMS)
+    assert {(lid, old_id), (lid, 99)} <= rb.pairs()           # both fragments matched
+    s, updates = _stream(sc, PARAMS, 2)
+    _assert_same(rb, s.finish())
+    assert updates[90].rechecked                              # the new id triggers a re-check
+    later = [u for u in updates[90:] if (lid, 99) in
+             {(a.lidar_track, a.camera_track) for a in u.associations}]
+    assert later and later[0].frame_index <= 90 + PARAMS.streaming.recheck_every_frames
+    assert np.mean([u.valid for u in updates[100:]]) > 0.9
+
+
+def test_online_updates_before_finish():
+    sc = make_scene(3, 4.0, 22)
+    _, updates = _stream(sc, PARAMS, 3)
+    # before the end of the stream the online associations already match the truth
+    tail = updates[-30:]
+    assert all({(a.lidar_track, a.camera_track) for a in u.associations} == sc.gt_pairs
+               for u in tail)
+    assert all(u.valid and u.reproj_rms_px < 1.0 for u in tail)
+
+
+def test_streaming_rejects_out_of_order_input():
+    sc = make_scene(2, 2.0, 23)
+    s = StreamingPCM("cam0", sc.camera.intrinsics, "coco17", PARAMS)
+    s.push_lidar(_lidar_slice(sc.lidar, 0, 5))
+    with pytest.raises(ValueError):
+        s.push_lidar(_lidar_slice(sc.lidar, 2, 4))
+    s.push_camera(_camera_slice(sc.camera.people, 0, 5))
+    with pytest.raises(ValueError):
+        s.push_camera(_camera_slice(sc.camera.people, 3, 6))
