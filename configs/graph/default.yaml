@@ -17,6 +17,7 @@ reprojection:
   min_conf: 0.2
   keypoint_offset_inflation: 1.0   # times the documented COCO->SMPL offset, projected to px
   max_interp_gap_s: 0.05    # camera frames farther than this from a state time are not used
+  min_landmark_sigma_m: 0.01  # floor on a keypoint-to-joints relation's sigma (conditioning)
 joint_smoothness:
   sigma_accel_mps2: 30.0    # constant-velocity model: sigma of joint acceleration
 camera_smoothness:
@@ -39,6 +40,6 @@ outliers:
 solver:
   linear_solver: pcg        # pcg (block-Jacobi) | multifrontal_cholesky | sequential_cholesky; measured in BENCHMARKS.md
   max_iterations: 30
-  relative_error_tol: 1.0e-5
+  relative_error_tol: 1.0e-3   # the last 0.4 % of cost took 3/4 of the iterations (BENCHMARKS.md)
   absolute_error_tol: 1.0e-5
   lambda_upper_bound: 1.0e+6

@@ -205,8 +205,9 @@ def build_graph(problem: GraphProblem, params: GraphParams,
                         landmarks_added.add(lk)
                         js = np.flatnonzero(cam.weights[m])
                         values.insert(lk, X[i, m])
-                        graph.add(F.landmark_factor(lk, [keys.joint_key(p, int(j), int(k)) for j in js],
-                                                    cam.weights[m, js], float(cam.offset_m[m])))
+                        graph.add(F.landmark_factor(
+                            lk, [keys.joint_key(p, int(j), int(k)) for j in js], cam.weights[m, js],
+                            max(float(cam.offset_m[m]), params.reprojection.min_landmark_sigma_m)))
                         counts["landmark"] += 1
             pending.append((pk, k_idx, kp[..., :2], sig))
             n_obs[k_idx] += ok.sum(-1)

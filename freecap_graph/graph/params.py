@@ -33,6 +33,7 @@ class ReprojectionNoise:
     min_conf: float = 0.2
     keypoint_offset_inflation: float = 1.0
     max_interp_gap_s: float = 0.05
+    min_landmark_sigma_m: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ class Outliers:
 class SolverParams:
     linear_solver: Literal["multifrontal_cholesky", "pcg", "sequential_cholesky"] = "pcg"
     max_iterations: int = 30
-    relative_error_tol: float = 1e-5
+    relative_error_tol: float = 1e-3
     absolute_error_tol: float = 1e-5
     lambda_upper_bound: float = 1e6
 
