@@ -46,6 +46,21 @@ def register(sub) -> None:
     bench_sub = p.add_subparsers(dest="bench_command", metavar="COMPONENT")
     bench_sub.required = True
     _register_pcm(bench_sub)
+    from freecap_graph.cli import bench_graph
+
+    bench_graph.register_graph(bench_sub)
+    bench_graph.register_online(bench_sub)
+    # components that land later register themselves here when present
+    for mod, fn in (("freecap_graph.body.bench", "register_bench_smpl"),
+                    ("freecap_graph.distributed.bench", "register_bench_batch")):
+        try:
+            m = __import__(mod, fromlist=[fn])
+        except ModuleNotFoundError as e:
+            if not (e.name and mod.startswith(e.name)):
+                raise
+            continue
+        if hasattr(m, fn):
+            getattr(m, fn)(bench_sub)
 
 
 def _register_pcm(bench_sub) -> None:

@@ -1,0 +1,91 @@
+"""``freecap bench graph`` and ``freecap bench online`` (registered by ``cmd_bench``)."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def register_graph(bench_sub) -> None:
+    p = bench_sub.add_parser("graph", help="factor graph vs LiDAR-only, PCM-only and oracle")
+    p.add_argument("--scene", default="humanm3_like")
+    p.add_argument("--persons", type=int, default=10)
+    p.add_argument("--cameras", default="1,2,4", help="comma list, e.g. 1,2,4")
+    p.add_argument("--frames", type=int, default=300)
+    p.add_argument("--seeds", default="0-1")
+    p.add_argument("--no-online", action="store_true", help="leave the online method out")
+    p.add_argument("--no-scaling", action="store_true", help="skip the 1x/2x/4x length scaling")
+    p.add_argument("--config", default=None, help="pipeline YAML")
+    p.add_argument("--json", default=None)
+    p.set_defaults(func=run_graph)
+
+
+def register_online(bench_sub) -> None:
+    p = bench_sub.add_parser("online", help="fixed-lag online estimation vs offline smoothing")
+    p.add_argument("--scene", default="humanm3_like")
+    p.add_argument("--persons", type=int, default=10)
+    p.add_argument("--cameras", default="1,2,4")
+    p.add_argument("--frames", type=int, default=600)
+    p.add_argument("--seeds", default="0")
+    p.add_argument("--config", default=None)
+    p.add_argument("--json", default=None)
+    p.set_defaults(func=run_online)
+
+
+def _common(args):
+    from freecap_graph.cli.cmd_bench import parse_seeds
+    from freecap_graph.io.errors import InputError
+    from freecap_graph.pipeline.config import load_pipeline_params
+
+    try:
+        cams = [int(c) for c in args.cameras.split(",")]
+    except ValueError:
+        raise InputError("--cameras", args.cameras, "expected a comma list of integers") from None
+    return parse_seeds(args.seeds), cams, load_pipeline_params(args.config)
+
+
+def _write(obj, path):
+    from freecap_graph.io.atomic import atomic_write_text
+    from freecap_graph.pipeline.outputs import _jsonable
+
+    text = json.dumps(_jsonable(obj), indent=2)
+    if path:
+        atomic_write_text(path, text)
+
+
+def run_graph(args) -> int:
+    from tqdm import tqdm
+
+    from freecap_graph.graph.bench import run_graph_benchmark
+
+    seeds, cams, params = _common(args)
+    bar = tqdm(total=len(seeds), desc="bench graph", unit="seed")
+    out = run_graph_benchmark(args.scene, args.persons, cams, args.frames, seeds, params,
+                              online=not args.no_online, scaling=not args.no_scaling,
+                              progress=bar.update)
+    bar.close()
+    print(f"{'method':16s} {'PS mm':>7s} {'PST mm':>7s} {'accel':>6s} {'ATE cm':>7s} {'rot deg':>7s} {'ms/frame':>9s}")
+    for name, m in out["methods"].items():
+        print(f"{name:16s} {m['mpjpe_ps_mm']:7.1f} {m['mpjpe_pst_mm']:7.1f} {m['accel_err']:6.2f} "
+              f"{m['cam_ate_cm']:7.1f} {m['cam_rot_deg']:7.2f} {m['ms_per_frame']:9.1f}")
+    for row in out.get("scaling", []):
+        print("scaling", row)
+    _write(out, args.json)
+    return 0
+
+
+def run_online(args) -> int:
+    from freecap_graph.graph.bench import run_online_benchmark
+
+    seeds, cams, params = _common(args)
+    out = run_online_benchmark(args.scene, args.persons, cams, args.frames, seeds, params)
+    for c, row in out["by_cameras"].items():
+        on, off = row["online"], row["offline"]
+        print(f"{c}: RT x{on['realtime_factor']:.2f}, p50 {on['p50_ms']:.1f} ms, p99 {on['p99_ms']:.1f} ms, "
+              f"peak {on['peak_rss_mb']:.0f} MB | MPJPE PS lag-end {on['mpjpe_ps_mm']:.1f} / newest "
+              f"{on['mpjpe_ps_newest_mm']:.1f} vs offline {off['mpjpe_ps_mm']:.1f} mm | ATE {on['cam_ate_cm']:.1f} "
+              f"vs {off['cam_ate_cm']:.1f} cm")
+    _write(out, args.json)
+    return 0
