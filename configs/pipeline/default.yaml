@@ -9,3 +9,5 @@ online:
   camera_backend: pnp        # pnp | copies
   person_backend: kalman     # kalman | isam2
   workers: 2                 # processes for the isam2 person backend
+smpl: ../smpl/default.yaml
+run_smpl: true               # fit SMPL (theta, beta, trans) to each person's refined joints

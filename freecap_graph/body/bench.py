@@ -2,20 +2,25 @@
 
     freecap bench smpl [--seeds 1000-1002] [--kinds walk run ...] [--duration-s 8]
                        [--rate-hz 10] [--noise-mm 30] [--noise-corr 0] [--regressor auto]
-                       [--no-sim] [--sim-seeds 0] [--sim-persons 3] [--sim-frames 100]
+                       [--no-sim] [--sim-seeds 0] [--sim-persons 6] [--sim-frames 100]
                        [--json OUT.json]
+    (or ``python -m freecap_graph.body.bench smpl ...`` until ``freecap bench`` lists it)
 
 Inputs are ground-truth SMPL-24 joints plus Gaussian noise of ``noise_sigma_mm`` per axis
 (independent per frame for ``noise_corr = 0``, else AR(1) with that coefficient per frame).
 
 - ``procedural``: one clip per (kind, seed) of ``freecap_graph.body.motion`` with a random
   shape ``beta ~ N(0, I)`` (clipped to +-2.5), heading and position 3-15 m from the LiDAR.
-  Seeds default to 1000-1002; the regressor was trained on seeds < 500 and the pose prior
-  on seeds < 12, so these clips are held out (same generator, though: same motion family).
+  Seeds default to 1000-1002. The regressor was trained on seeds 0-11 (validated on
+  500-501), the pose prior fitted on seeds 0-11 and the fit's sigmas chosen on seed 3, so
+  these clips are held out -- but they come from the same generator (same motion family),
+  which flatters every learned part; the simulator's people use the same generator too.
   No LiDAR is simulated here: the fit is joints-only and SUCD is measured against points
   sampled on the sensor-facing part of the true mesh (evaluation only).
 - ``sim`` (if the simulator is importable): the people of ``simulate(humanm3_like)``
-  sessions with their ray-cast LiDAR points; fitted with the points (``sim``) and without
+  sessions (``humanm3_like`` starts with a group of 3 people waving in sync; the others draw
+  their motion kinds at random) with their ray-cast LiDAR points, segmented with the
+  simulator's true point labels; fitted with the points (``sim``) and without
   (``sim_joints_only``); SUCD against the ray-cast points.
 
 Metrics (``freecap_graph.evaluation.metrics``, FreeCap/LiveHPS definitions) are pooled over
@@ -247,7 +252,7 @@ def run_smpl_benchmark(kinds: Sequence[str] | None = None, seeds: Sequence[int] 
                        duration_s: float = 8.0, rate_hz: float = 10.0,
                        noise_sigma_mm: float = 30.0, noise_corr: float = 0.0,
                        regressor: Any = "auto", params: SmplSolverParams | None = None,
-                       sim: bool = True, sim_seeds: Sequence[int] = (0,), sim_persons: int = 3,
+                       sim: bool = True, sim_seeds: Sequence[int] = (0,), sim_persons: int = 6,
                        sim_frames: int = 100, sucd_stride: int = 5, model=None,
                        threads: int = 1, progress: Callable[[str], None] | None = None) -> dict:
     """Run the benchmark (module docs) and return its figures.
@@ -324,7 +329,8 @@ def register_bench_smpl(bench_subparsers) -> None:
     p.add_argument("--params", help="solver YAML (default configs/smpl/default.yaml)")
     p.add_argument("--no-sim", action="store_true", help="skip the simulated sessions")
     p.add_argument("--sim-seeds", default="0")
-    p.add_argument("--sim-persons", type=int, default=3)
+    p.add_argument("--sim-persons", type=int, default=6,
+                   help="people per session (humanm3_like: the first 3 wave in sync)")
     p.add_argument("--sim-frames", type=int, default=100)
     p.add_argument("--json", help="write the results here")
     p.set_defaults(func=run_bench_smpl_cmd)
@@ -362,3 +368,19 @@ def format_table(res: dict) -> str:
                         for c in cols)
         lines.append(f"{name:17s} {vals}")
     return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m freecap_graph.body.bench smpl ...`` (the same as ``freecap bench smpl``)."""
+    import argparse
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    parser = argparse.ArgumentParser(prog="python -m freecap_graph.body.bench")
+    sub = parser.add_subparsers(dest="bench_command", required=True)
+    register_bench_smpl(sub)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -79,7 +79,8 @@ class FitParams:
         sigma_point_m: point-to-surface standard deviation of a LiDAR point.
         point_huber_k: Huber threshold of a point residual, in sigmas.
         max_points_per_frame: LiDAR points used per frame (an even subsample).
-        num_surface_vertices: size of the vertex subset the points are matched to.
+        num_surface_vertices: coarse vertex subset of the first stage of the nearest-vertex
+            search (the match itself is a full-resolution vertex).
         sigma_rot_accel_deg_s2: angular acceleration sigma of every local rotation (tangent
             second difference / dt^2); <= 0 disables the term.
         sigma_trans_accel_m_s2: root translation acceleration sigma; <= 0 disables it.

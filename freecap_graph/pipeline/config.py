@@ -39,12 +39,19 @@ def load_pipeline_params(path: str | Path | None = None) -> PipelineParams:
         raise InputError(path, "yaml", f"not valid YAML ({str(e).splitlines()[0]})") from None
     if not isinstance(data, dict):
         raise InputError(path, "<root>", "top level must be a mapping")
-    unknown = sorted(set(data) - {"graph", "online", "pcm"})
+    unknown = sorted(set(data) - {"graph", "online", "pcm", "smpl", "run_smpl"})
     if unknown:
-        raise InputError(path, unknown[0], "unknown section (known: graph, online, pcm)")
+        raise InputError(path, unknown[0], "unknown section (known: graph, online, pcm, smpl, run_smpl)")
+    from freecap_graph.body.solver import SmplSolverParams
     from freecap_graph.matching.params import PcmParams
+
+    run_smpl = data.get("run_smpl", True)
+    if not isinstance(run_smpl, bool):
+        raise InputError(path, "run_smpl", f"expected true/false, got {run_smpl!r}")
 
     base = path.parent
     return PipelineParams(graph=_section(GraphParams, data.get("graph"), base, "graph", path),
                           online=_section(OnlineParams, data.get("online"), base, "online", path),
-                          pcm=_section(PcmParams, data.get("pcm"), base, "pcm", path))
+                          pcm=_section(PcmParams, data.get("pcm"), base, "pcm", path),
+                          smpl=_section(SmplSolverParams, data.get("smpl"), base, "smpl", path),
+                          run_smpl=run_smpl)

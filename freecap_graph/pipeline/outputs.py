@@ -52,6 +52,8 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 def write_result(result, session, out_dir: str | Path, report: dict | None = None,
                  smpl_fits: dict | None = None, uncertainty: dict | None = None) -> Path:
+    if smpl_fits is None:
+        smpl_fits = getattr(result, "smpl", None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = []

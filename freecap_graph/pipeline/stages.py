@@ -34,6 +34,9 @@ class PipelineParams:
     graph: GraphParams = field(default_factory=GraphParams)
     online: OnlineParams = field(default_factory=OnlineParams)
     pcm: object | None = None  # matching.params.PcmParams; None = its defaults
+    smpl: object | None = None  # body.solver.SmplSolverParams; None = its defaults
+    run_smpl: bool = True
+    body_model: str = "anny24"
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,9 @@ class PipelineResult:
         latency_ms: online only, (K,) update time per LiDAR frame.
         timings_s: stage -> wall time.
         graph_stats: solver statistics.
+        smpl: LiDAR track id -> AMASS-style arrays (poses (T,72), betas, trans,
+            mocap_framerate, gender, model, plus frame_index (T,) into the LiDAR grid and
+            residual_joint_mm), when the SMPL solver ran.
     """
 
     mode: str
@@ -63,6 +69,34 @@ class PipelineResult:
     latency_ms: np.ndarray | None
     timings_s: dict[str, float]
     graph_stats: dict
+    smpl: dict | None = None
+
+
+def fit_smpl(joints: JointEstimates, rate_hz: float, params: PipelineParams,
+             progress: Callable[[int], None] | None = None) -> dict:
+    """SMPL solver per LiDAR track over its estimated span (gaps bridged by the solver)."""
+    from freecap_graph.body.model import load_body_model
+    from freecap_graph.body.solver import solve_smpl
+
+    model = load_body_model(params.body_model)
+    out = {}
+    for p, tid in enumerate(joints.track_ids):
+        ok = np.isfinite(joints.joints_w[p]).all((-1, -2))
+        idx = np.flatnonzero(ok)
+        if idx.size < 3:
+            continue
+        a, b = idx[0], idx[-1] + 1
+        fit = solve_smpl(joints.joints_w[p, a:b], None, model, params.smpl, regressor="auto",
+                         rate_hz=rate_hz)
+        T = b - a
+        out[int(tid)] = {"poses": fit.theta.reshape(T, 72), "betas": fit.beta, "trans": fit.trans,
+                         "mocap_framerate": np.float64(rate_hz), "gender": np.array("neutral"),
+                         "model": np.array(model.name), "frame_index": np.arange(a, b),
+                         "timestamps_s": joints.timestamps_s[a:b],
+                         "residual_joint_mm": fit.residual_joint_mm}
+        if progress:
+            progress(1)
+    return out
 
 
 def run_matching(session: Session, pcm_params=None):
@@ -181,8 +215,13 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
                                           res.camera_valid, offs)
         stats = dict(res.stats, camera_join_frame=st.camera_join_frame,
                      association_changes=st.association_changes)
+        smpl = None
+        if params.run_smpl:
+            t2 = time.perf_counter()
+            smpl = fit_smpl(joints, session.lidar_rate_hz, params)
+            timings["smpl_s"] = time.perf_counter() - t2
         return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs,
-                              res.latency_ms, timings, stats)
+                              res.latency_ms, timings, stats, smpl)
     if oracle:
         assoc, traj, offs = oracle_inputs(session)
         gparams = oracle_params(params.graph)
@@ -196,4 +235,10 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
     joints, newest, at_cam, at_states, lat, stats = solve(
         session, problem, mode, p, offs, (lambda n: progress("graph", n)) if progress else None)
     timings["graph_s"] = time.perf_counter() - t1
-    return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs, lat, timings, stats)
+    smpl = None
+    if params.run_smpl:
+        t2 = time.perf_counter()
+        smpl = fit_smpl(joints, session.lidar_rate_hz, params)
+        timings["smpl_s"] = time.perf_counter() - t2
+    return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs, lat, timings,
+                          stats, smpl)
