@@ -1,0 +1,102 @@
+"""End to end: simulate a tiny session, run the pipeline offline and online through the CLI,
+and check every output file (keys, shapes, TUM parse, report) and the error paths."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from freecap_graph.io.session import write_session
+from freecap_graph.pipeline.outputs import read_tum
+
+
+@pytest.fixture(scope="module")
+def tiny_session(tmp_path_factory):
+    from freecap_graph.sim.params import load_scene_params
+    from freecap_graph.sim.simulate import simulate
+
+    d = tmp_path_factory.mktemp("s") / "tiny"
+    session = simulate(load_scene_params("tiny").with_overrides(frames=20), 0)
+    write_session(session, d)
+    return d, session
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "freecap_graph.cli.main", "-q", *args],
+                          capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("mode", ["offline", "online"])
+def test_run_writes_every_output(tiny_session, tmp_path, mode):
+    d, session = tiny_session
+    out = tmp_path / mode
+    r = _cli("run", str(d), "--mode", mode, "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((out / "result.json").read_text())
+    assert manifest["mode"] == mode
+    for rel in manifest["files"]:
+        assert (out / rel).is_file(), rel
+    K = len(session.lidar_people.timestamps_s)
+    n_people = 0
+    for tid in session.lidar_people.track_ids:
+        z = np.load(out / f"people/track_{int(tid)}/joints.npz")
+        assert z["joints_w"].shape == (K, 24, 3)
+        assert z["valid"].dtype == bool and z["valid"].shape == (K,)
+        if mode == "online":
+            assert z["joints_newest_w"].shape == (K, 24, 3)
+        amass = out / f"people/track_{int(tid)}/amass.npz"
+        if amass.exists():
+            a = np.load(amass)
+            T = a["poses"].shape[0]
+            assert a["poses"].shape == (T, 72) and a["trans"].shape == (T, 3)
+            assert a["betas"].shape == (10,) and float(a["mocap_framerate"]) == 10.0
+            assert str(a["gender"]) == "neutral" and str(a["model"]) == "anny24"
+            n_people += 1
+    assert n_people >= 1
+    for cam in session.cameras:
+        tum = out / f"cameras/{cam.camera_id}.tum"
+        assert tum.is_file()
+        if tum.stat().st_size:
+            t, T = read_tum(tum)
+            assert np.all(np.diff(t) > 0)
+            np.testing.assert_allclose(np.linalg.det(T[:, :3, :3]), 1.0, atol=1e-6)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["metrics"]["joints"]["mpjpe_ps_mm"] > 0
+    assert "| mpjpe_ps_mm |" in (out / "report.md").read_text()
+    assoc = json.loads((out / "associations.json").read_text())
+    assert set(assoc) == {c.camera_id for c in session.cameras}
+
+
+def test_eval_matches_run_report(tiny_session, tmp_path):
+    d, _ = tiny_session
+    out = tmp_path / "r"
+    assert _cli("run", str(d), "--out", str(out)).returncode == 0
+    r = _cli("eval", str(out), "--gt", str(d), "--json", str(tmp_path / "m.json"))
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "m.json").read_text())
+    rep = json.loads((out / "report.json").read_text())
+    assert m["joints"]["mpjpe_ps_mm"] == pytest.approx(rep["metrics"]["joints"]["mpjpe_ps_mm"], rel=1e-9)
+    assert set(m["camera_ate"]) <= {"cam0", "cam1"}
+
+
+def test_malformed_config_exits_2_naming_file_and_field(tiny_session, tmp_path):
+    d, _ = tiny_session
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("graph:\n  reprojection:\n    sigma_px: fast\n")
+    r = _cli("run", str(d), "--config", str(cfg), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert "bad.yaml" in r.stderr and "graph.reprojection.sigma_px" in r.stderr
+    assert not (tmp_path / "x" / "result.json").exists()
+
+
+def test_unknown_config_section(tiny_session, tmp_path):
+    d, _ = tiny_session
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("grpah: {}\n")
+    r = _cli("run", str(d), "--config", str(cfg), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "grpah" in r.stderr
