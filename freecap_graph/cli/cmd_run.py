@@ -11,6 +11,9 @@ def register(sub) -> None:
     p.add_argument("--mode", choices=("offline", "online"), default="offline")
     p.add_argument("--config", default=None, help="pipeline YAML (default configs/pipeline/default.yaml)")
     p.add_argument("--out", required=True, help="result folder")
+    p.add_argument("--uncertainty", action="store_true",
+                   help="offline: per-joint marginal sigma (conditional on the cameras; slow, "
+                        "about 10 ms per person-frame here)")
     p.add_argument("--oracle", action="store_true",
                    help="use ground-truth camera poses and associations (calibrated upper bound)")
     p.set_defaults(func=run)
@@ -26,7 +29,11 @@ def run(args) -> int:
     from freecap_graph.pipeline.stages import run_pipeline
 
     log = logging.getLogger("freecap.run")
+    import dataclasses
+
     params = load_pipeline_params(args.config)
+    if args.uncertainty:
+        params = dataclasses.replace(params, uncertainty=True)
     session = read_session(args.session, load_scans=False)
     if args.oracle and session.ground_truth is None:
         from freecap_graph.io.errors import InputError

@@ -54,6 +54,8 @@ def write_result(result, session, out_dir: str | Path, report: dict | None = Non
                  smpl_fits: dict | None = None, uncertainty: dict | None = None) -> Path:
     if smpl_fits is None:
         smpl_fits = getattr(result, "smpl", None)
+    if uncertainty is None:
+        uncertainty = getattr(result, "uncertainty", None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = []

@@ -37,6 +37,7 @@ class PipelineParams:
     smpl: object | None = None  # body.solver.SmplSolverParams; None = its defaults
     run_smpl: bool = True
     body_model: str = "anny24"
+    uncertainty: bool = False  # offline per-joint marginal sigmas (graph/uncertainty.py; slow)
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,7 @@ class PipelineResult:
     timings_s: dict[str, float]
     graph_stats: dict
     smpl: dict | None = None
+    uncertainty: dict | None = None
 
 
 def fit_smpl(joints: JointEstimates, rate_hz: float, params: PipelineParams,
@@ -184,7 +186,14 @@ def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineP
                                            progress=(lambda it, e: progress(1)) if progress else None)
         joints = JointEstimates(problem.timestamps_s, problem.track_ids, sol.joints_w)
         at_cam, at_states = _trajectories(session, problem, cids, sol.camera_wTc, sol.camera_valid, offs)
-        return joints, None, at_cam, at_states, None, dict(sol.stats)
+        stats = dict(sol.stats)
+        if params.uncertainty:
+            from freecap_graph.graph.uncertainty import joint_sigmas_m
+
+            t0 = time.perf_counter()
+            stats["joint_sigma_m"] = joint_sigmas_m(problem, sol, params.graph)
+            stats["uncertainty_s"] = time.perf_counter() - t0
+        return joints, None, at_cam, at_states, None, stats
     online = dataclasses.replace(params.online, rate_hz=session.lidar_rate_hz)
     res = run_online(frames_from_problem(problem), problem.timestamps_s, problem.track_ids, cids,
                      params.graph, online, progress=progress)
@@ -235,10 +244,11 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
     joints, newest, at_cam, at_states, lat, stats = solve(
         session, problem, mode, p, offs, (lambda n: progress("graph", n)) if progress else None)
     timings["graph_s"] = time.perf_counter() - t1
+    unc = stats.pop("joint_sigma_m", None)
     smpl = None
     if params.run_smpl:
         t2 = time.perf_counter()
         smpl = fit_smpl(joints, session.lidar_rate_hz, params)
         timings["smpl_s"] = time.perf_counter() - t2
     return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs, lat, timings,
-                          stats, smpl)
+                          stats, smpl, unc)

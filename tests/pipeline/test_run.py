@@ -100,3 +100,17 @@ def test_unknown_config_section(tiny_session, tmp_path):
     cfg.write_text("grpah: {}\n")
     r = _cli("run", str(d), "--config", str(cfg), "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "grpah" in r.stderr
+
+
+def test_uncertainty_output(tiny_session, tmp_path):
+    d, session = tiny_session
+    out = tmp_path / "u"
+    r = _cli("run", str(d), "--uncertainty", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    u = np.load(out / "uncertainty.npz")
+    K = len(session.lidar_people.timestamps_s)
+    assert u["joint_sigma_m"].shape == (len(session.lidar_people.track_ids), K, 24)
+    s = u["joint_sigma_m"]
+    assert np.nanmin(s) > 0.001 and np.nanmax(s) < 1.0  # between 1 mm and 1 m
+    z = np.load(out / f"people/track_{int(session.lidar_people.track_ids[0])}/joints.npz")
+    assert "joint_sigma_m" in z.files
