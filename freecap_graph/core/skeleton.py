@@ -134,22 +134,25 @@ _NAME_TO_SMPL = {
 }
 
 # Documented approximations (typical offset, metres) between a detector keypoint and the
-# SMPL joint it is mapped to. Values are typical magnitudes on an adult body measured on the
-# shipped anny24 model (COCO regressor vs. joint regressor in the T-pose), rounded; the
-# graph uses them to inflate the reprojection sigma of each mapped keypoint.
+# SMPL joint it is mapped to, measured on the shipped anny24 model at rest (COCO regressor
+# vs joint regressor), rounded. The graph does not use these for COCO-17: it models each
+# COCO keypoint as an affine combination of two joints (``body/keypoints.py``, residuals
+# 1.7-15 mm on the body). They remain the fallback sigma for conventions without such a
+# regressor (BlazePose-33, BODY_25). Real SMPL places joints differently (e.g. its hips
+# are at +-7 cm, anny24's at +-11 cm), so re-measure for another body model.
 KEYPOINT_TO_SMPL_NOTES: dict[str, tuple[float, str]] = {
-    "hip": (0.06, "COCO/OpenPose hips are surface landmarks near the greater trochanter, "
-                  "lateral and ~5-8 cm below the SMPL hip rotation centre."),
-    "shoulder": (0.04, "annotated shoulder sits on the acromion, above/lateral of the SMPL "
-                       "glenohumeral joint."),
-    "elbow": (0.02, "close to the SMPL elbow joint."),
-    "wrist": (0.02, "close to the SMPL wrist joint."),
-    "knee": (0.02, "on the knee surface, in front of the SMPL knee joint."),
-    "ankle": (0.02, "malleolus vs. SMPL ankle centre."),
-    "neck": (0.05, "OpenPose neck is the shoulder midpoint; SMPL neck is higher, at the "
-                   "cervical spine base."),
-    "mid_hip": (0.05, "OpenPose mid-hip is the midpoint of the annotated hips; SMPL pelvis "
-                      "joint is higher, inside the pelvis."),
+    "hip": (0.03, "COCO hip vs SMPL hip on anny24: 1.3 cm toward the midline, 1.8 cm below, "
+                  "1.9 cm in front (3.0 cm)."),
+    "shoulder": (0.033, "annotated shoulder sits on the acromion, above/lateral of the SMPL "
+                        "glenohumeral joint (3.3 cm on anny24)."),
+    "elbow": (0.015, "close to the SMPL elbow joint (1.5 cm)."),
+    "wrist": (0.008, "close to the SMPL wrist joint (0.8 cm)."),
+    "knee": (0.025, "on the knee surface, in front of the SMPL knee joint (2.5 cm)."),
+    "ankle": (0.018, "malleolus vs. SMPL ankle centre (1.8 cm)."),
+    "neck": (0.068, "OpenPose neck is the shoulder midpoint; the SMPL neck joint is 6.8 cm "
+                    "higher on anny24."),
+    "mid_hip": (0.034, "OpenPose mid-hip is the midpoint of the annotated hips; 3.4 cm below "
+                       "the SMPL pelvis joint on anny24."),
     "unmapped": (float("nan"), "nose, eyes, ears, BlazePose mouth/hand/foot points and "
                                "BODY_25 toes/heels have no SMPL-24 joint (SMPL head and "
                                "hand/foot joints are not landmark equivalents)."),

@@ -31,7 +31,7 @@ def test_coco_to_smpl_mapping():
     assert sk.SMPL24.joint_names[dst[names.index("left_hip")]] == "left_hip"
     off = sk.mapping_offset_m("coco17")
     assert off.shape == (12,) and np.all(off > 0)
-    assert off[names.index("left_hip")] == pytest.approx(0.06)
+    assert off[names.index("left_hip")] == pytest.approx(0.03)
 
 
 def test_body25_mapping_includes_neck_and_midhip():
