@@ -19,6 +19,11 @@ cluster:
   merge_capture_dist_m: 0.3     # a prediction this close to a cluster point is inside it
   min_merged_extent_m: 0.75     # never split a cluster shorter than this by tracks
   kmeans_iterations: 10
+  profile_slab_m: 0.25          # slabs of the width-over-height profile
+  fragment_dist_m: 0.4          # small pieces (a raised arm) this close join the person
+  fragment_max_points: 25
+  fragment_max_extent_m: 0.4
+  fragment_max_frac: 0.5        # ... when they have at most half its points
 tracker:
   accel_sigma_m_per_s2: 4.0
   meas_sigma_m: 0.08
@@ -26,7 +31,11 @@ tracker:
   gate_dist_m: 1.0
   gate_chi2: 13.8               # 99.9 % quantile, 2 dof
   max_coast_frames: 5           # 0.5 s at 10 Hz
+  min_track_separation_m: 0.4   # two tracks closer than this inside one cluster: one ends
   confirm_hits: 3
   static_window_frames: 10      # 1 s at 10 Hz
-  static_max_motion_m: 0.02
-  static_max_shape_change_m: 0.03
+  static_max_motion_m: 0.05     # median centroid motion over the window
+  column_max_width_range_m: 0.1 # 25th pct of the width change over height (poles ~0)
+  occlusion_margin_deg: 0.5     # only sweeps in full view count: no nearer cluster within
+  occlusion_min_range_gap_m: 0.3 # 0.5 deg in the range image (hidden people look like poles)
+  sensor_origin_w: [0.0, 0.0, 0.0] # LiDAR frame = world; the simulator's is [0, 0, mount h]

@@ -21,6 +21,7 @@ hypothesis); ``evaluate_labels`` applies it to per-point LiDAR labels.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -160,5 +161,5 @@ def evaluate_labels(labels: np.ndarray, offsets: np.ndarray, point_person_ids: n
         raise ValueError(f"labels ({len(labels)}) and point_person_ids "
                          f"({len(point_person_ids)}) differ in length")
     frames = (lidar_frame_hypotheses(labels[s:e], point_person_ids[s:e], min_gt_points)
-              for s, e in zip(offsets[:-1], offsets[1:]))
+              for s, e in itertools.pairwise(offsets))
     return mot_counts(frames)

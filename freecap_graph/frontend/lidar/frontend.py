@@ -69,6 +69,8 @@ class LidarTrackingStats:
         num_tracks_started: internal tracks started (tentative ones included).
         num_tracks_reported: reported tracks.
         num_static_tracks: confirmed tracks found to be static objects.
+        num_duplicates_ended: confirmed tracks ended for following a person another track
+            already followed.
     """
 
     num_frames: int
@@ -84,6 +86,7 @@ class LidarTrackingStats:
     num_tracks_started: int
     num_tracks_reported: int
     num_static_tracks: int
+    num_duplicates_ended: int
 
     @property
     def merged_cluster_frac(self) -> float:
@@ -178,7 +181,8 @@ def track_scans(scans: LidarScans, params: LidarFrontendParams) -> LidarTracking
         num_split_detections=sum(x.num_split_detections for x in fs),
         num_tracks_started=len(summaries),
         num_tracks_reported=M,
-        num_static_tracks=static)
+        num_static_tracks=static,
+        num_duplicates_ended=tracker.num_duplicates_ended)
     if stats.num_nonfinite_dropped:
         logger.info("dropped %d points with NaN/inf coordinates in %d sweeps",
                     stats.num_nonfinite_dropped, F)

@@ -4,7 +4,8 @@ The plane is ``n . x = d`` with a unit normal ``n`` pointing up (``n_z > 0``); t
 of a point above it is ``n . x - d``. Hypotheses come from random point triples whose
 normal lies within ``max_tilt_deg`` of +z (walls and people's torsos are rejected); the
 previous sweep's plane is scored as one more hypothesis, so a sweep with little ground in
-view keeps a good plane. The winner is refined by least squares on its inliers.
+view keeps a good plane. The winner is refined by least squares on its inliers among the
+scored points.
 """
 
 from __future__ import annotations
@@ -103,7 +104,7 @@ def fit_ground_plane(points_w: np.ndarray, params: GroundParams, rng: np.random.
     best = int(np.argmax(counts))
     if counts[best] < params.min_inliers:
         return fallback
-    inl = pts[np.abs(pts @ normals[best] - offsets[best]) < params.inlier_dist_m]
+    inl = sp[dist[:, best] < params.inlier_dist_m]
     refined = _refine(inl)
     if refined is None:
         return fallback

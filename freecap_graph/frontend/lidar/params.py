@@ -86,10 +86,15 @@ class ClusterParams:
     merge_capture_dist_m: float = 0.3
     min_merged_extent_m: float = 0.75
     kmeans_iterations: int = 10
+    profile_slab_m: float = 0.25
+    fragment_dist_m: float = 0.4
+    fragment_max_points: int = 25
+    fragment_max_extent_m: float = 0.4
+    fragment_max_frac: float = 0.5
 
     def __post_init__(self) -> None:
         for n in ("max_height_m", "link_dist_m", "min_top_height_m", "max_person_extent_m",
-                  "merge_capture_dist_m"):
+                  "merge_capture_dist_m", "profile_slab_m"):
             _require(getattr(self, n) > 0, n, "must be > 0")
         _require(self.min_points >= 1, "min_points", "must be >= 1")
         _require(self.min_top_height_m <= self.max_top_height_m, "min_top_height_m",
@@ -112,16 +117,27 @@ class TrackerParams:
             exceeds this (2 degrees of freedom; 13.8 is the 99.9 % quantile).
         max_coast_frames: a track unmatched for more sweeps than this ends; up to then it
             coasts on its prediction and keeps its id.
+        min_track_separation_m: two confirmed tracks inside one cluster whose last matched
+            centroids are closer than this follow one person; the one with fewer hits ends.
         confirm_hits: a track is reported once it has this many matched sweeps (all its
             sweeps are labelled then); a tentative track that misses a sweep ends.
-        static_window_frames: a confirmed track is checked for being a static, rigid
-            object over its last this many matched sweeps (0 disables the check).
-        static_max_motion_m: the track is static if its centroid stays within this radius
-            of its mean over the window, and
-        static_max_shape_change_m: the cluster's height and horizontal extent change by
-            less than this over the window. Static tracks keep their id but are not
-            reported (labels -1): poles, bins, bushes. People standing still sway and
-            move their arms more than that.
+        static_window_frames: a confirmed track is checked for being a static column
+            (pole, bin, post) over its last this many matched sweeps (0 disables it).
+        static_max_motion_m: it is one if the median distance of its centroids from their
+            median is at most this (it stays put; the median ignores sweeps where a
+            passer-by hides part of it), and
+        column_max_width_range_m: the 25th percentile of its clusters'
+            ``width_range_m`` is at most this (its width does not change with height; a
+            person's head is 0.2-0.3 m narrower than the shoulders). Static columns keep
+            their id but are not reported (labels -1) from the start of that window on.
+            Only sweeps in which the track is in full view count towards the window:
+        occlusion_margin_deg: a cluster nearer by ``occlusion_min_range_gap_m`` (median
+            range) with a point within this angle of the track's azimuth x elevation box
+            may hide part of it (a person behind another shows a narrow, column-like
+            strip);
+        sensor_origin_w: (x, y, z) optical centre of the LiDAR in the world frame, metres,
+            for those angles: the origin when the world is the LiDAR frame; the simulator
+            puts the ground at z = 0 and the sensor at ``(0, 0, mount_height_m)``.
     """
 
     accel_sigma_m_per_s2: float = 4.0
@@ -130,14 +146,18 @@ class TrackerParams:
     gate_dist_m: float = 1.0
     gate_chi2: float = 13.8
     max_coast_frames: int = 5
+    min_track_separation_m: float = 0.4
     confirm_hits: int = 3
     static_window_frames: int = 10
-    static_max_motion_m: float = 0.02
-    static_max_shape_change_m: float = 0.03
+    static_max_motion_m: float = 0.05
+    column_max_width_range_m: float = 0.1
+    occlusion_margin_deg: float = 0.5
+    occlusion_min_range_gap_m: float = 0.3
+    sensor_origin_w: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         for n in ("accel_sigma_m_per_s2", "meas_sigma_m", "init_vel_sigma_m_per_s",
-                  "gate_dist_m", "gate_chi2"):
+                  "gate_dist_m", "gate_chi2", "min_track_separation_m"):
             _require(getattr(self, n) > 0, n, "must be > 0")
         _require(self.max_coast_frames >= 0, "max_coast_frames", "must be >= 0")
         _require(self.confirm_hits >= 1, "confirm_hits", "must be >= 1")
