@@ -17,8 +17,8 @@ from freecap_graph.io.errors import InputError
 
 # Subcommand modules, in the order they appear in --help. Modules that are not present
 # (a stage that has not landed) are skipped.
-_COMMANDS = ("validate", "simulate", "run", "eval", "export", "view", "detect2d", "bench",
-             "demo")
+_COMMANDS = ("validate", "simulate", "run", "batch", "eval", "export", "view", "detect2d",
+             "bench", "demo")
 
 EXIT_USAGE = 2
 
