@@ -8,6 +8,9 @@ Results of session S go to DIR/S (as ``freecap run`` writes them); DIR/batch_rep
 records every session's outcome (done, skipped, failed with its reason). A rerun skips the
 sessions whose results are complete. Exit code 0 when no session failed, 1 otherwise, 2 on
 bad input (no session folder matched, bad config, unreachable scheduler).
+
+Workers read the sessions and write the results themselves: with ``--scheduler``, they must
+see the same paths as this machine (a shared file system).
 """
 
 from __future__ import annotations
@@ -62,13 +65,13 @@ def run(args) -> int:
         params = dataclasses.replace(params, uncertainty=True)
     jobs = plan_jobs(find_sessions(args.sessions), args.out)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     if args.scheduler and args.workers is not None:
         log.warning("--workers is ignored with --scheduler (the scheduler's workers are used)")
     quiet = logging.getLogger().level > logging.INFO
     if logging.getLogger().level > logging.DEBUG:  # Dask's own INFO lines drown the bar
         quiet_dask_logs()
     with batch_client(args.scheduler, args.workers, args.connect_timeout_s) as client:
+        out.mkdir(parents=True, exist_ok=True)
         n_workers = len(client.scheduler_info().get("workers", {}))
         bar = tqdm(total=len(jobs), desc=f"batch ({n_workers} workers)", unit="session",
                    disable=quiet)

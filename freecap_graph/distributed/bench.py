@@ -6,6 +6,8 @@ Two measurements:
   (``run_batch``) on a fresh local cluster of 1, then 2, ... worker processes; sessions per
   minute for each. Before the clock starts, every worker has run the pipeline once (so
   imports and model loading are not timed) and the sessions are simulated and written.
+  The workers' CPU time is reported too: cores used = CPU time / wall time, which shows
+  when the machine, not the batch, is the limit.
 - **Long session.** For each length, one simulated session (default: 10 people, 2
   cameras); PCM and the graph problem are built once, then the offline graph is solved
   (a) in one ``solve_offline`` call in a fresh process and (b) by ``solve_chunked`` on a
@@ -13,7 +15,7 @@ Two measurements:
   processes are reported for both, with the baseline each process had before solving, and
   how far the stitched result is from the single one.
 
-    freecap bench batch [--sessions 8] [--scene tiny] [--frames 30] [--workers 1 2]
+    freecap bench batch [--sessions 8] [--scene tiny] [--frames 60] [--workers 1 2] [--repeats 2]
                         [--long-seconds 10 20] [--long-persons 10] [--long-cameras 2]
                         [--chunk-s 30] [--overlap-s 5] [--chunk-workers 2]
                         [--single-max-s S] [--skip-throughput] [--skip-long]
@@ -59,6 +61,14 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _cpu_s() -> float:
+    """CPU time (user + system, s) this process has used."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def _warm_worker() -> float:
     """Import what the pipeline needs (so imports are not timed); peak RSS afterwards."""
     import gtsam  # noqa: F401
@@ -81,13 +91,13 @@ def _warm_pipeline(session_dir: str, params) -> float:
 
 
 def _solve_measured(problem, params) -> tuple:
-    """In a fresh process: (solution, wall_s, peak RSS before solving, peak RSS after)."""
+    """In a fresh process: (solution, wall_s, cpu_s, peak RSS before solving, after)."""
     from freecap_graph.graph.offline import solve_offline
 
     base = _warm_worker()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s()
     sol = solve_offline(problem, params)
-    return sol, time.perf_counter() - t0, base, _peak_rss_mb()
+    return sol, time.perf_counter() - t0, _cpu_s() - c0, base, _peak_rss_mb()
 
 
 # --- helpers ----------------------------------------------------------------------------
@@ -157,33 +167,42 @@ def _mpjpe(session, problem, sol) -> dict:
 # --- the two measurements ---------------------------------------------------------------
 
 def bench_throughput(session_dirs: Sequence[Path], params, workers: Sequence[int],
-                     out_root: Path, progress: Progress | None = None) -> dict:
-    """``run_batch`` of every session on fresh local clusters of each size in ``workers``."""
+                     out_root: Path, repeats: int = 2, progress: Progress | None = None) -> dict:
+    """``run_batch`` of every session on fresh local clusters of each size in ``workers``,
+    ``repeats`` rounds with the sizes alternating (so that a change in the machine's other
+    load hits every size alike); the best round of each size is its figure."""
     from freecap_graph.distributed.batch import plan_jobs, run_batch
     from freecap_graph.distributed.cluster import batch_client
 
     runs = []
-    for n in workers:
-        jobs = plan_jobs(session_dirs, out_root / f"workers_{n}")
+    for rnd, n in ((r, n) for r in range(repeats) for n in workers):
+        jobs = plan_jobs(session_dirs, out_root / f"round_{rnd}_workers_{n}")
         with batch_client(workers=n) as client:
             addrs = list(client.scheduler_info()["workers"])
             client.gather([client.submit(_warm_pipeline, str(session_dirs[0]), params,
                                          workers=[a], allow_other_workers=False, pure=False)
                            for a in addrs])
             load0 = _loadavg()
+            cpu0 = client.run(_cpu_s)
             t0 = time.perf_counter()
             report = run_batch(client, jobs, "offline", params)
             wall = time.perf_counter() - t0
+            cpu1 = client.run(_cpu_s)
         failed = report.count("failed")
-        runs.append({"workers": n, "wall_s": wall, "sessions_done": report.count("done"),
+        cpu = sum(cpu1[a] - cpu0[a] for a in cpu0 if a in cpu1)
+        runs.append({"round": rnd, "workers": n, "wall_s": wall,
+                     "sessions_done": report.count("done"),
                      "sessions_failed": failed, "sessions_per_min": 60.0 * len(jobs) / wall,
+                     "worker_cpu_s": cpu, "cores_used": cpu / wall,
                      "loadavg_before": load0, "loadavg_after": _loadavg()})
         if progress:
             progress(f"throughput, {n} worker(s): {len(jobs)} sessions in {wall:.1f} s "
-                     f"({60.0 * len(jobs) / wall:.2f} sessions/min, {failed} failed)")
-    by_n = {r["workers"]: r["sessions_per_min"] for r in runs}
+                     f"({60.0 * len(jobs) / wall:.2f} sessions/min, {failed} failed, workers "
+                     f"used {cpu:.1f} CPU-s = {cpu / wall:.2f} cores)")
+    by_n = {n: max(r["sessions_per_min"] for r in runs if r["workers"] == n) for n in workers}
     speedup = {f"{n}_vs_{min(by_n)}": by_n[n] / by_n[min(by_n)] for n in by_n if n != min(by_n)}
-    return {"sessions": len(session_dirs), "runs": runs, "speedup": speedup}
+    return {"sessions": len(session_dirs), "repeats": repeats, "runs": runs,
+            "best_sessions_per_min": by_n, "speedup": speedup}
 
 
 def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons: int = 10,
@@ -224,11 +243,15 @@ def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons:
 
     with batch_client(workers=chunk_workers) as client:
         base = client.run(_warm_worker)
+        cpu0 = client.run(_cpu_s)
         t0 = time.perf_counter()
         chunked = solve_chunked(problem, params.graph, chunking, map_fn=client_map(client))
         wall = time.perf_counter() - t0
+        cpu1 = client.run(_cpu_s)
         peak = client.run(_peak_rss_mb)
-    out["chunked"] = {"workers": chunk_workers, "wall_s": wall,
+    cpu = sum(cpu1[a] - cpu0[a] for a in cpu0 if a in cpu1)
+    out["chunked"] = {"workers": chunk_workers, "wall_s": wall, "worker_cpu_s": cpu,
+                      "cores_used": cpu / wall,
                       "worker_peak_rss_mb": max(peak.values()),
                       "worker_baseline_rss_mb": max(base.values()),
                       "solve_s_sum": chunked.stats["solve_s"],
@@ -241,8 +264,9 @@ def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
             job = pool.submit(_solve_measured, problem, params.graph)
-            single, wall, base1, peak1 = job.result()
-        out["single"] = {"wall_s": wall, "peak_rss_mb": peak1, "baseline_rss_mb": base1,
+            single, wall, cpu1, base1, peak1 = job.result()
+        out["single"] = {"wall_s": wall, "cpu_s": cpu1, "peak_rss_mb": peak1,
+                         "baseline_rss_mb": base1,
                          "iterations": single.stats["iterations"],
                          "variables": single.stats["variables"],
                          **_mpjpe(session, problem, single)}
@@ -254,8 +278,9 @@ def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons:
     return out
 
 
-def run_batch_benchmark(*, sessions: int = 8, scene: str = "tiny", frames: int | None = 30,
-                        workers: Sequence[int] = (1, 2), long_seconds: Sequence[float] = (10.0,),
+def run_batch_benchmark(*, sessions: int = 8, scene: str = "tiny", frames: int | None = 60,
+                        workers: Sequence[int] = (1, 2), repeats: int = 2,
+                        long_seconds: Sequence[float] = (10.0,),
                         long_scene: str = "humanm3_like", long_persons: int = 10,
                         long_cameras: int = 2, chunking: ChunkParams = DEFAULT_CHUNKS,
                         chunk_workers: int = 2, single_max_s: float | None = None,
@@ -267,7 +292,7 @@ def run_batch_benchmark(*, sessions: int = 8, scene: str = "tiny", frames: int |
     Args:
         sessions, scene, frames: the throughput sessions (simulated with seeds
             ``seed``.. ``seed + sessions - 1``).
-        workers: local cluster sizes to time the batch on.
+        workers, repeats: local cluster sizes to time the batch on, and rounds of them.
         long_seconds: lengths of the long sessions.
         long_scene, long_persons, long_cameras: their scene.
         chunking, chunk_workers: how they are chunked, on how many workers.
@@ -286,7 +311,7 @@ def run_batch_benchmark(*, sessions: int = 8, scene: str = "tiny", frames: int |
             dirs = _simulate_sessions(root / "sessions", sessions, scene, frames, seed, progress)
             result["throughput"] = {"scene": scene, "frames": frames,
                                     **bench_throughput(dirs, params, workers, root / "results",
-                                                       progress)}
+                                                       repeats, progress)}
         if long:
             result["long"] = [
                 bench_long_session(L, scene=long_scene, persons=long_persons,
@@ -307,8 +332,9 @@ def register_bench_batch(bench_sub) -> None:
                                            "single offline solve of a long session")
     p.add_argument("--sessions", type=int, default=8)
     p.add_argument("--scene", default="tiny", help="throughput sessions: preset or YAML")
-    p.add_argument("--frames", type=int, default=30, help="throughput sessions: LiDAR frames")
+    p.add_argument("--frames", type=int, default=60, help="throughput sessions: LiDAR frames")
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--repeats", type=int, default=2, help="rounds over --workers (best kept)")
     p.add_argument("--long-seconds", type=float, nargs="+", default=[10.0])
     p.add_argument("--long-scene", default="humanm3_like")
     p.add_argument("--long-persons", type=int, default=10)
@@ -346,6 +372,7 @@ def run_bench_batch_cmd(args) -> int:
         quiet_dask_logs()
     res = run_batch_benchmark(
         sessions=args.sessions, scene=args.scene, frames=args.frames, workers=args.workers,
+        repeats=args.repeats,
         long_seconds=args.long_seconds, long_scene=args.long_scene,
         long_persons=args.long_persons, long_cameras=args.long_cameras, chunking=chunking,
         chunk_workers=args.chunk_workers, single_max_s=args.single_max_s,
@@ -362,8 +389,12 @@ def run_bench_batch_cmd(args) -> int:
         print(f"batch throughput, {t['sessions']} x {t['scene']} ({t['frames']} frames), "
               "full default pipeline:")
         for r in t["runs"]:
-            print(f"  {r['workers']} worker(s): {_f(r['sessions_per_min'], 2)} sessions/min "
-                  f"({_f(r['wall_s'])} s, {r['sessions_failed']} failed)")
+            print(f"  round {r['round']}, {r['workers']} worker(s): "
+                  f"{_f(r['sessions_per_min'], 2)} sessions/min ({_f(r['wall_s'])} s, "
+                  f"{r['sessions_failed']} failed, {_f(r['cores_used'], 2)} cores used, load "
+                  f"average {r['loadavg_before']})")
+        print("  best: " + ", ".join(f"{n} worker(s) {_f(v, 2)} sessions/min"
+                                     for n, v in t["best_sessions_per_min"].items()))
         for k, v in t["speedup"].items():
             print(f"  speedup {k.replace('_', ' ')}: {_f(v, 2)}x")
     for L in res.get("long", []):
@@ -371,7 +402,8 @@ def run_bench_batch_cmd(args) -> int:
         print(f"long session {L['length_s']:g} s ({L['persons']} people, {L['cameras']} "
               f"cameras, {L['states']} states, {L['tracks']} tracks):")
         print(f"  chunked  {L['chunks']} x <= {L['chunk_s']:g} s (overlap {L['overlap_s']:g} s) "
-              f"on {c['workers']} workers: {_f(c['wall_s'])} s, worker peak "
+              f"on {c['workers']} workers: {_f(c['wall_s'])} s ({_f(c['cores_used'], 2)} cores "
+              f"used), worker peak "
               f"{_f(c['worker_peak_rss_mb'], 0)} MB (baseline {_f(c['worker_baseline_rss_mb'], 0)}"
               f" MB), MPJPE PS {_f(c['mpjpe_ps_mm'])} mm")
         if s is None:

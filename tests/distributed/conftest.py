@@ -66,11 +66,14 @@ def client():
 
 def assert_same_results(a: Path, b: Path) -> None:
     """Two result folders hold the same results, bit for bit: every array of every .npz,
-    every TUM line, the associations, the metrics (not the timings)."""
+    every TUM line, the associations, the metrics (not the timings: report.md,
+    latency.npz)."""
     ma, mb = (json.loads((d / "result.json").read_text()) for d in (a, b))
     assert ma["files"] == mb["files"]
     for rel in ma["files"]:
         fa, fb = a / rel, b / rel
+        if rel == "latency.npz":
+            continue  # online: per-frame wall-clock update times
         if rel.endswith(".npz"):
             za, zb = np.load(fa), np.load(fb)
             assert sorted(za.files) == sorted(zb.files), rel

@@ -66,6 +66,25 @@ def test_batch_equals_eager_bit_for_bit(client, session_dirs, fast_params, eager
     assert on_disk["counts"] == {"done": len(jobs), "skipped": 0, "failed": 0}
 
 
+def test_default_pipeline_with_smpl_and_online_mode_equal_eager(client, session_dirs,
+                                                                 tmp_path):
+    """Every default stage (the SMPL solver included), offline and online."""
+    from freecap_graph.distributed.batch import eager_session
+    from freecap_graph.pipeline.config import load_pipeline_params
+
+    params = load_pipeline_params(None)
+    assert params.run_smpl
+    for mode in ("offline", "online"):
+        jobs = plan_jobs(session_dirs[:1], tmp_path / mode / "dask")
+        report = run_batch(client, jobs, mode, params)
+        assert report.outcomes[0].status == "done", report.outcomes[0]
+        eager = plan_jobs(session_dirs[:1], tmp_path / mode / "eager")[0]
+        eager_session(eager, mode, params)
+        files = json.loads((eager.result_dir / "result.json").read_text())["files"]
+        assert any(f.endswith("amass.npz") for f in files)
+        assert_same_results(jobs[0].result_dir, eager.result_dir)
+
+
 def test_resume_skips_complete_redoes_partial_and_records_failures(
         client, session_dirs, fast_params, eager_results, tmp_path):
     out = tmp_path / "out"
@@ -126,7 +145,7 @@ def test_unreachable_scheduler_is_one_line_exit_2(session_dirs, tmp_path, capsys
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert err.startswith("freecap batch: error:") and address in err and "--scheduler" in err
     assert elapsed < 10
-    assert not (tmp_path / "out" / session_dirs[0].name).exists()
+    assert not (tmp_path / "out").exists()
 
 
 def test_cli_on_a_given_scheduler_leaves_it_running(client, session_dirs, eager_results,

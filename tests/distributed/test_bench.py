@@ -11,7 +11,7 @@ from freecap_graph.distributed.chunked import ChunkParams
 
 @pytest.mark.slow
 def test_benchmark_reports_every_figure(tmp_path):
-    res = run_batch_benchmark(sessions=2, scene="tiny", frames=10, workers=(1, 2),
+    res = run_batch_benchmark(sessions=2, scene="tiny", frames=10, workers=(1, 2), repeats=1,
                               long_seconds=(3.0,), long_scene="tiny", long_persons=2,
                               chunking=ChunkParams(1.5, 0.4), work_dir=tmp_path)
     runs = res["throughput"]["runs"]

@@ -18,6 +18,11 @@ def _executing(dask_worker) -> list[str]:
     return [str(ts.key) for ts in dask_worker.state.executing]
 
 
+def _transitions(dask_scheduler, key: str) -> list[tuple[str, str, str]]:
+    """(start, finish, stimulus) of every scheduler transition of ``key``."""
+    return [(t[1], t[2], t[4]) for t in dask_scheduler.transition_log if str(t[0]) == key]
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -42,7 +47,6 @@ def test_killed_worker_loses_no_session(client, session_dirs, fast_params, eager
             for addr, keys in client.run(_executing).items():
                 running = [k for k in keys if k.startswith("run-")]
                 if running and addr in pids:
-                    time.sleep(0.3)  # well inside the pipeline, which takes seconds
                     os.kill(pids[addr], signal.SIGKILL)
                     killed.update(addr=addr, pid=pids[addr], key=running[0])
                     return
@@ -57,6 +61,13 @@ def test_killed_worker_loses_no_session(client, session_dirs, fast_params, eager
     assert killed, "no worker was seen running a pipeline task"
     assert not _alive(killed["pid"])
     assert killed["addr"] not in client.scheduler_info()["workers"]
+    # the killed task was in progress there, was taken back when the worker was lost,
+    # and then finished elsewhere
+    log = client.run_on_scheduler(_transitions, key=killed["key"])
+    lost = [i for i, (a, b, why) in enumerate(log)
+            if (a, b) == ("processing", "released") and why.startswith("handle-worker-cleanup")]
+    assert lost, log
+    assert ("processing", "memory") in [(a, b) for a, b, _ in log[lost[0]:]], log
     assert [o.status for o in report.outcomes] == ["done"] * len(jobs), report.outcomes
     for job in jobs:
         assert_same_results(job.result_dir, eager_results[job.name])
