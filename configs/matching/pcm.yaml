@@ -17,6 +17,7 @@ similarity:
 assignment:
   allow_fragments: true        # after an id switch one track may take a second partner
   max_fragment_overlap_frames: 3
+  repair: true                 # move a fragment to a better partner the first round blocked
   complete: true               # add leftover tracks that reproject under the found poses
 gate:
   translation_var_cm2: 100.0   # paper's delta = 100, read as cm^2 of camera-centre jitter
@@ -51,3 +52,5 @@ streaming:
   recheck_every_frames: 30
   degrade_m: 0.45
   degrade_frames: 5
+  min_recheck_gap_frames: 10   # at most one online re-check per 10 frames
+  recheck_window_frames: 300   # an online re-check decides on the last 10 s

@@ -105,6 +105,10 @@ class _Tally:
         self.pairs_ok += acc.num_pairs_correct
         self.pairs += acc.num_pairs
 
+    def merge(self, other: _Tally) -> None:
+        for k in ("correct", "total", "pairs_ok", "pairs", "frames", "cpu_s"):
+            setattr(self, k, getattr(self, k) + getattr(other, k))
+
     def summary(self) -> dict:
         return {
             "accuracy": self.correct / self.total if self.total else float("nan"),
@@ -302,14 +306,20 @@ def run_pcm_benchmark(scene: str = "humanm3_like", persons: int = 10,
     sim_s, stats = 0.0, {"camera_tracks": 0, "false_camera_tracks": 0,
                          "camera_track_frames": 0, "false_camera_track_frames": 0,
                          "lidar_tracks": 0, "false_lidar_tracks": 0, "lidar_id_fragments": 0}
+    per_seed: dict[str, dict] = {}
     for k, seed in enumerate(seeds):
         t0 = time.perf_counter()
         session = simulate(sp, seed, model=model)        # not timed, not pinned
         sim_s += time.perf_counter() - t0
         _session_stats(session, stats)
+        seed_tallies = {v: _Tally() for v in variants}
         with single_core():
-            evaluate_session(session, params, tallies, variants, settings, model,
+            evaluate_session(session, params, seed_tallies, variants, settings, model,
                              np.random.default_rng([seed, 7]), pose_err, paths, kps_info)
+        for v, t in seed_tallies.items():
+            tallies[v].merge(t)
+        per_seed[str(seed)] = {v: round(t.summary()["accuracy"], 5) for v, t in
+                               seed_tallies.items()}
         if progress is not None:
             progress(k + 1, len(seeds))
     rot = np.concatenate(pose_err["rot"]) if pose_err["rot"] else np.zeros(0)
@@ -320,6 +330,7 @@ def run_pcm_benchmark(scene: str = "humanm3_like", persons: int = 10,
         "load_average_1min_start_end": [load0, _load_average()],
         "lidar_frames": sp.lidar.frames, "cameras_per_session": sp.cameras.count,
         "variants": {v: tallies[v].summary() for v in variants},
+        "accuracy_per_seed": per_seed,
         "sim_wall_s": sim_s,
         "dataset": stats,
         "settings": dataclasses.asdict(settings),

@@ -106,12 +106,15 @@ class AssignmentParams:
         allow_fragments: let a track take a second (third...) partner that does not overlap
             in time with its first: after an id switch one person has two tracks.
         max_fragment_overlap_frames: camera frames two partners of one track may share.
+        repair: after the fragment rounds, move pairs to cheaper compatible partners
+            (``similarity.assign_tracks``).
         complete: after the matching, score the tracks left over by reprojection under the
             camera poses found, and add the pairs that fit (``pcm.py`` step 5).
     """
 
     allow_fragments: bool = True
     max_fragment_overlap_frames: int = 3
+    repair: bool = True
     complete: bool = True
 
     def __post_init__(self) -> None:
@@ -269,15 +272,21 @@ class StreamingParams:
         recheck_every_frames: re-decide the associations at least this often.
         degrade_m: an associated pair whose reprojection error (metres at depth) stays
             above this ...
-        degrade_frames: ... for this many consecutive frames triggers a re-check.
+        degrade_frames: ... for this many consecutive frames triggers a re-check (so does
+            an associated track absent that long, or a new track id).
+        min_recheck_gap_frames: at most one re-check per this many frames.
+        recheck_window_frames: an online re-check decides on this many recent frames.
     """
 
     recheck_every_frames: int = 30
     degrade_m: float = 0.45
     degrade_frames: int = 5
+    min_recheck_gap_frames: int = 10
+    recheck_window_frames: int = 300
 
     def __post_init__(self) -> None:
-        _positive(self, "recheck_every_frames", "degrade_m", "degrade_frames")
+        _positive(self, "recheck_every_frames", "degrade_m", "degrade_frames",
+                  "min_recheck_gap_frames", "recheck_window_frames")
 
 
 @dataclass(frozen=True)

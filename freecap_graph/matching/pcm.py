@@ -695,7 +695,7 @@ class PcmCore:
             return []
         ap = self.params.assignment
         rc = assign_tracks(cost, max_cost, pl, pc, ap.max_fragment_overlap_frames,
-                           ap.allow_fragments, existing)
+                           ap.allow_fragments, existing, ap.repair)
         return sorted((int(lids[r]), int(cids[c])) for r, c in rc)
 
     def _reject(self, pairs, lids, cids, pl, pc, frames: np.ndarray | None = None,
@@ -710,14 +710,25 @@ class PcmCore:
         keep = [pr for pr, r in zip(ev.pairs, rej) if not r]
         return keep, self.evaluate(keep, lids, cids, pl, pc, frames, refine=refine), rejected
 
-    def decide(self) -> _Decision:
-        """Steps 1-4 on all frames so far."""
+    def decide(self, window: range | None = None) -> _Decision:
+        """Steps 1-6 on all frames so far, or only on the frames of ``window`` (the
+        streaming matcher's cheap online re-check; body-pose similarity and OptMatch votes
+        stay those of all frames)."""
         p = self.params
         lids, cids, pl, pc = self.presence()
+        if window is not None:
+            inside = np.zeros(self.num_frames, bool)
+            inside[window.start:window.stop] = True
+            pl, pc = pl & inside, pc & inside
+            keep_l, keep_c = pl.any(axis=1), pc.any(axis=1)
+            lids, cids, pl, pc = lids[keep_l], cids[keep_c], pl[keep_l], pc[keep_c]
+            frames = np.arange(window.start, window.stop)
+        else:
+            frames = np.arange(self.num_frames)
         S, c_init = self.c_init(lids, cids, pl, pc)
         jitter, gate_ok = float("nan"), False
         if c_init and p.gate.enabled:
-            gate_frames = np.arange(0, self.num_frames, p.gate.stride_frames)
+            gate_frames = frames[frames % p.gate.stride_frames == 0]
             ev = self.evaluate(c_init, lids, cids, pl, pc, gate_frames, refine=False)
             _, _, rej = self.pair_scores(ev)
             jitter = self.jitter_cm2(ev)
@@ -731,11 +742,12 @@ class PcmCore:
             path, cand = "none", []
         else:
             path = "optmatch"
-            self.ensure_optmatch()
+            if window is None:
+                self.ensure_optmatch()
             votes, cop, cand = self.q_matching(lids, cids, pl, pc)
         # rejection and completion on every rejection.stride_frames-th frame, unrefined;
         # then the final pairs on every frame, refined, with a last (strict) rejection
-        sub = np.arange(0, self.num_frames, p.rejection.stride_frames)
+        sub = frames[frames % p.rejection.stride_frames == 0]
         kept, ev_sub, rej1 = self._reject(cand, lids, cids, pl, pc, sub, refine=False,
                                           strict=False)
         rejected += rej1
@@ -751,7 +763,8 @@ class PcmCore:
             existing = [(li[a], ci[b]) for a, b in kept]
             more = self._assign(C, p.rejection.max_reproj_m, lids, cids, pl, pc, existing)
             added = sorted(set(more) - set(kept))
-        final, ev_final, rej2 = self._reject(more, lids, cids, pl, pc)
+        final, ev_final, rej2 = self._reject(more, lids, cids, pl, pc,
+                                             None if window is None else frames)
         rejected += rej2
         diag = PcmDiagnostics(
             path=path, lidar_ids=lids, camera_ids=cids, similarity=S,
@@ -763,6 +776,13 @@ class PcmCore:
     def result(self) -> PcmResult:
         """Decide on all frames so far and build the :class:`PcmResult`."""
         return self.build_result(self.decide())
+
+    def associations(self, d: _Decision) -> tuple[Association, ...]:
+        """The decision's pairs as :class:`Association` (cost = smoothed error in metres at
+        depth, confidence = share of frames below ``rejection.max_reproj_m``)."""
+        score, conf, _ = self.pair_scores(d.eval)
+        return tuple(Association(int(a), int(b), float(s), float(c))
+                     for (a, b), s, c in zip(d.eval.pairs, score, conf))
 
     def build_result(self, d: _Decision) -> PcmResult:
         p = self.params
@@ -776,9 +796,7 @@ class PcmCore:
         wTc[ok, 3] = (0.0, 0.0, 0.0, 1.0)
         valid = ok & (ev.mean_err_m <= p.pnp.max_pose_err_m)
         rms = np.where(ok, ev.rms_px, np.nan)
-        score, conf, _ = self.pair_scores(ev)
-        assoc = tuple(Association(int(a), int(b), float(s), float(c))
-                      for (a, b), s, c in zip(ev.pairs, score, conf))
+        assoc = self.associations(d)
         lids, cids = d.diagnostics.lidar_ids, d.diagnostics.camera_ids
         if F == 0:
             status = PcmStatus.NO_FRAMES

@@ -138,16 +138,32 @@ def overlap_frames(presence_a: np.ndarray, presence_b: np.ndarray) -> np.ndarray
     return presence_a.astype(np.int64) @ presence_b.astype(np.int64).T
 
 
+def _compatible(p: int, m: int, pairs: set, ovl_l: np.ndarray, ovl_c: np.ndarray) -> bool:
+    """(p, m) may join ``pairs``: no partner of p overlaps m, no partner of m overlaps p."""
+    for q, n in pairs:
+        if q == p and (n == m or ovl_c[m, n]):
+            return False
+        if n == m and ovl_l[p, q]:
+            return False
+    return True
+
+
 def assign_tracks(cost: np.ndarray, max_cost: float, lidar_presence: np.ndarray,
                   camera_presence: np.ndarray, max_overlap_frames: int = 0,
                   allow_fragments: bool = True,
-                  existing: list[tuple[int, int]] | None = None) -> list[tuple[int, int]]:
+                  existing: list[tuple[int, int]] | None = None,
+                  repair: bool = True) -> list[tuple[int, int]]:
     """Assignment of LiDAR tracks to camera tracks, allowing temporal fragments.
 
     A first Hungarian gives a one-to-one matching. Further rounds may give a track another
     partner that does not overlap in time (more than ``max_overlap_frames``) with the
     partners it already has, on either side: after an id switch, one person's LiDAR track
     can match two consecutive camera tracks. Rounds stop when nothing is added.
+
+    The one-to-one first round can force a fragment onto a worse partner (its best partner
+    was taken by a longer track that it does not even overlap), so a local repair follows:
+    a pair moves to a cheaper partner that is compatible with everything else, the rounds
+    refill what it freed, until no move lowers the total cost.
 
     Args:
         cost: (P, M) pair costs (NaN/inf = forbidden).
@@ -156,8 +172,10 @@ def assign_tracks(cost: np.ndarray, max_cost: float, lidar_presence: np.ndarray,
         camera_presence: (M, F) bool presence of each camera track.
         max_overlap_frames: tolerated overlap between two partners of one track.
         allow_fragments: False gives the one-to-one Hungarian only.
-        existing: pairs that are already decided; only pairs compatible with them (in the
-            sense above, or disjoint rows and columns without fragments) are added.
+        existing: pairs that are already decided (kept as they are); only pairs compatible
+            with them (in the sense above, or disjoint rows and columns without fragments)
+            are added.
+        repair: run the local repair (fragments only).
 
     Returns:
         Sorted list of (lidar_row, camera_col) pairs, ``existing`` included.
@@ -166,8 +184,9 @@ def assign_tracks(cost: np.ndarray, max_cost: float, lidar_presence: np.ndarray,
     P, M = cost.shape
     ovl_c = overlap_frames(camera_presence, camera_presence) > max_overlap_frames  # (M, M)
     ovl_l = overlap_frames(lidar_presence, lidar_presence) > max_overlap_frames    # (P, P)
-    if existing:
-        pairs = set(existing)
+    fixed = set(existing or ())
+    if fixed:
+        pairs = set(fixed)
         blocked = np.zeros((P, M), bool)
         for p, m in pairs:
             if allow_fragments:
@@ -183,15 +202,39 @@ def assign_tracks(cost: np.ndarray, max_cost: float, lidar_presence: np.ndarray,
         pairs = set(zip(rows.tolist(), cols.tolist()))
     if not allow_fragments or not pairs:
         return sorted(pairs)
-    for _ in range(max(P, M)):
-        blocked = np.zeros((P, M), bool)
-        for p, m in pairs:
-            blocked[p, :] |= ovl_c[m]   # p already has m: no camera track overlapping m
-            blocked[:, m] |= ovl_l[p]   # m already has p: no LiDAR track overlapping p
-        c = np.where(blocked, np.inf, cost)
-        rows, cols = hungarian(c, max_cost)
-        new = set(zip(rows.tolist(), cols.tolist())) - pairs
-        if not new:
+
+    def rounds(pairs: set) -> set:
+        for _ in range(max(P, M)):
+            blocked = np.zeros((P, M), bool)
+            for p, m in pairs:
+                blocked[p, :] |= ovl_c[m]   # p already has m: no camera track overlapping m
+                blocked[:, m] |= ovl_l[p]   # m already has p: no LiDAR track overlapping p
+            rows, cols = hungarian(np.where(blocked, np.inf, cost), max_cost)
+            new = set(zip(rows.tolist(), cols.tolist())) - pairs
+            if not new:
+                break
+            pairs = pairs | new
+        return pairs
+
+    def move(pairs: set) -> set | None:
+        for p, m in sorted(pairs - fixed, key=lambda pm: (-cost[pm], pm)):
+            rest = pairs - {(p, m)}
+            for q in np.argsort(cost[:, m], kind="stable").tolist():
+                if not cost[q, m] < min(cost[p, m], max_cost):
+                    break
+                if _compatible(q, m, rest, ovl_l, ovl_c):
+                    return rest | {(q, m)}
+            for n in np.argsort(cost[p, :], kind="stable").tolist():
+                if not cost[p, n] < min(cost[p, m], max_cost):
+                    break
+                if _compatible(p, n, rest, ovl_l, ovl_c):
+                    return rest | {(p, n)}
+        return None
+
+    pairs = rounds(pairs)
+    for _ in range(4 * (P + M) if repair else 0):
+        moved = move(pairs)
+        if moved is None:
             break
-        pairs |= new
+        pairs = rounds(moved)
     return sorted(pairs)

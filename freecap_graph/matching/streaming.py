@@ -11,14 +11,17 @@ The camera's clock offset (``clock.py``) is estimated from its first
 ``timing.offset_window_s`` seconds, so processing starts once that window (and LiDAR data
 covering it) has arrived; the first updates then come in one batch.
 
-Associations are re-decided (the batch decision of ``pcm.py`` on everything so far, with
-per-frame poses cached) when
+Associations are re-decided (the decision of ``pcm.py``, with per-frame poses cached) when
 
 - a track id appears that has not been seen before (a new person, or an id switch),
 - an associated track has been absent for ``streaming.degrade_frames`` frames,
 - an associated pair's reprojection error has stayed above ``streaming.degrade_m`` for
   ``streaming.degrade_frames`` frames (its cost degraded), or
-- ``streaming.recheck_every_frames`` frames have passed since the last decision.
+- ``streaming.recheck_every_frames`` frames have passed since the last decision,
+
+but at most once every ``streaming.min_recheck_gap_frames`` frames. An online re-check
+decides on the last ``streaming.recheck_window_frames`` frames only (with the body-pose
+similarities and OptMatch votes of all frames), so its cost does not grow with the session.
 
 OptMatch runs on its frames as they arrive, so its votes are always current. At
 :meth:`StreamingPCM.finish` the decision is taken on all frames: the result equals
@@ -145,6 +148,7 @@ class StreamingPCM:
         self._seen_l: set[int] = set()
         self._seen_c: set[int] = set()
         self._since_check = 0
+        self._due = True
         self._absent: dict[tuple[int, int], int] = {}
         self._bad: dict[tuple[int, int], int] = {}
         self._finished = False
@@ -273,12 +277,13 @@ class StreamingPCM:
             core.run_optmatch(f)
         lset = set(core.lidar_presence.per_frame[f].tolist())
         cset = set(core.camera_presence.per_frame[f].tolist())
-        trigger = bool((lset - self._seen_l) or (cset - self._seen_c))
+        if (lset - self._seen_l) or (cset - self._seen_c):
+            self._due = True                     # a track id appeared (new person / id switch)
         self._seen_l |= lset
         self._seen_c |= cset
         self._since_check += 1
         if self._since_check >= sp.recheck_every_frames:
-            trigger = True
+            self._due = True
         rec = core.frame_pose(f, self._pairs)
         errs = {}
         if rec is not None:
@@ -291,11 +296,12 @@ class StreamingPCM:
             self._bad[pr] = self._bad.get(pr, 0) + 1 if (present and not e <= sp.degrade_m) \
                 else 0
             if self._absent[pr] >= sp.degrade_frames or self._bad[pr] >= sp.degrade_frames:
-                trigger = True
+                self._due = True
+        trigger = self._due and self._since_check >= sp.min_recheck_gap_frames
         if trigger:
-            d = core.decide()
-            res = core.build_result(d)
-            self._assoc = res.associations
+            d = core.decide(range(max(0, f + 1 - sp.recheck_window_frames), f + 1))
+            self._assoc = core.associations(d)
+            self._due = False
             new_pairs = [(a.lidar_track, a.camera_track) for a in self._assoc]
             if new_pairs != self._pairs:
                 logger.debug("%s frame %d: associations %s -> %s", core.camera_id, f,

@@ -110,3 +110,18 @@ def test_cosine_similarity_and_mean():
     # order independence of the quantised sums
     q2, _ = quantise_sum(sim[::-1], valid[::-1])
     assert np.array_equal(q, q2)
+
+
+def test_assign_tracks_repairs_a_fragment_forced_onto_the_wrong_track():
+    """The one-to-one first round gives camera fragment 0 to LiDAR track 1 because its
+    better partner, LiDAR track 0, took fragment 1; track 0 can hold both fragments (they do
+    not overlap), so the repair moves fragment 0 to it."""
+    F = 10
+    pl = np.ones((2, F), bool)
+    pc = np.zeros((2, F), bool)
+    pc[0, :5] = True
+    pc[1, 5:] = True
+    cost = np.array([[1.0, 0.5], [3.0, np.inf]])
+    assert assign_tracks(cost, 5.0, pl, pc) == [(0, 0), (0, 1)]
+    # existing pairs are kept as they are
+    assert assign_tracks(cost, 5.0, pl, pc, existing=[(1, 0)]) == [(0, 1), (1, 0)]

@@ -102,7 +102,8 @@ def test_streaming_rechecks_on_id_switch():
     assert {(lid, old_id), (lid, 99)} <= rb.pairs()           # both fragments matched
     s, updates = _stream(sc, PARAMS, 2)
     _assert_same(rb, s.finish())
-    assert updates[90].rechecked                              # the new id triggers a re-check
+    gap = PARAMS.streaming.min_recheck_gap_frames
+    assert any(u.rechecked for u in updates[90:91 + gap])     # the new id triggers a re-check
     later = [u for u in updates[90:] if (lid, 99) in
              {(a.lidar_track, a.camera_track) for a in u.associations}]
     assert later and later[0].frame_index <= 90 + PARAMS.streaming.recheck_every_frames
