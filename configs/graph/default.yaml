@@ -5,6 +5,7 @@ lidar:
   # LiDAR keypoints enter twice: an absolute prior per joint and a relative bone vector.
   sigma_m: 0.09             # absolute joint prior sigma at confidence 1, close range, many points
   bone_vector_sigma_m: 0.035  # parent->child vector sigma (BetweenFactorPoint3); 0 disables
+  bone_vector_scope: camera_states  # camera_states (only where a camera sees the person) | all
   range_ref_m: 15.0         # sigma grows as (1 + range / range_ref_m)
   points_ref: 300           # sigma grows as sqrt(points_ref / num_points) when fewer points
   max_sigma_m: 0.5
@@ -19,7 +20,8 @@ reprojection:
   max_interp_gap_s: 0.05    # camera frames farther than this from a state time are not used
   min_landmark_sigma_m: 0.01  # floor on a keypoint-to-joints relation's sigma (conditioning)
 joint_smoothness:
-  sigma_accel_mps2: 30.0    # constant-velocity model: sigma of joint acceleration
+  sigma_accel_mps2: 60.0    # constant-velocity model: sigma of joint acceleration (trunk, head)
+  sigma_accel_limb_mps2: 200.0  # knees, ankles, feet, elbows, wrists, hands (BENCHMARKS.md)
 camera_smoothness:
   model: constant_velocity  # constant_velocity (WnoaMotionFactorPose3) | random_walk (BetweenFactorPose3)
   sigma_rot_deg_per_s: 60.0 # random walk: sigma per second between consecutive states

@@ -80,16 +80,19 @@ def add_lidar_priors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarra
 
 def add_lidar_bone_vectors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarray,
                            kp: np.ndarray, sigma_abs_m: np.ndarray, bones, params: GraphParams,
-                           noise: NoiseCache) -> int:
+                           noise: NoiseCache, at: np.ndarray | None = None) -> int:
     """LiDAR bone vectors: ``BetweenFactorPoint3(J_parent, J_child, z_child - z_parent)``.
     The sigma is ``bone_vector_sigma_m`` scaled like the absolute sigma of the child
-    (confidence, range, point count): ``sigma_abs * bone_vector_sigma_m / sigma_m``."""
+    (confidence, range, point count): ``sigma_abs * bone_vector_sigma_m / sigma_m``.
+    ``at``: optional (n,) bool, the states (rows of ``k_idx``) that get them."""
     lp = params.lidar
     if lp.bone_vector_sigma_m <= 0:
         return 0
     ratio = lp.bone_vector_sigma_m / lp.sigma_m
     n = 0
     for i, k in enumerate(k_idx):
+        if at is not None and not at[i]:
+            continue
         for a, c in bones:
             s = max(sigma_abs_m[i, a], sigma_abs_m[i, c]) * ratio
             if np.isfinite(s) and np.isfinite(kp[i, a, 0]) and np.isfinite(kp[i, c, 0]):
@@ -124,14 +127,15 @@ def add_joint_smoothness(graph, p: int, k_idx: np.ndarray, t_s: np.ndarray,
                          params: GraphParams) -> int:
     """Constant velocity along each joint's chain over consecutive states ``k_idx``."""
     n = 0
-    sig = params.joint_smoothness.sigma_accel_mps2
+    sig = params.joint_smoothness.sigma_per_joint()
     for i in range(len(k_idx) - 2):
         ks = k_idx[i:i + 3]
         ts = (float(t_s[ks[0]]), float(t_s[ks[1]]), float(t_s[ks[2]]))
         for j in range(24):
             graph.add(constant_velocity_factor(keys.joint_key(p, j, int(ks[0])),
                                                keys.joint_key(p, j, int(ks[1])),
-                                               keys.joint_key(p, j, int(ks[2])), ts, sig))
+                                               keys.joint_key(p, j, int(ks[2])), ts,
+                                               float(sig[j])))
             n += 1
     return n
 

@@ -123,6 +123,21 @@ def _project(wTc: np.ndarray, K: np.ndarray, X: np.ndarray) -> tuple[np.ndarray,
     return uv, z
 
 
+def camera_seen_states(problem: GraphProblem, params: GraphParams,
+                       drop: frozenset[tuple[int, int]] = frozenset()) -> np.ndarray:
+    """(P, K) bool: some camera (association not dropped) has a keypoint of the person at
+    the state with confidence at least ``reprojection.min_conf``."""
+    seen = np.zeros((problem.num_people, problem.num_states), bool)
+    for c, cam in enumerate(problem.cameras):
+        kp = cam.kp_px
+        ok = ((kp[..., 2] >= params.reprojection.min_conf) & np.isfinite(kp[..., 0])).any(-1)
+        ok &= cam.active[None, :]
+        for p in range(problem.num_people):
+            if (c, p) not in drop:
+                seen[p] |= ok[p]
+    return seen
+
+
 def build_graph(problem: GraphProblem, params: GraphParams,
                 init_joints: list[np.ndarray] | None = None,
                 init_wTc: list[np.ndarray] | None = None,
@@ -146,6 +161,7 @@ def build_graph(problem: GraphProblem, params: GraphParams,
     lengths = bone_lengths_m(problem)
     bones = SMPL24.bones
     range_m = np.linalg.norm(np.nan_to_num(problem.lidar_kp[..., :2]), axis=-1)
+    seen = camera_seen_states(problem, params, drop)
     for p in range(problem.num_people):
         k_idx = p_states[p]
         if k_idx.size == 0:
@@ -157,8 +173,9 @@ def build_graph(problem: GraphProblem, params: GraphParams,
                               problem.num_points[p, k_idx][:, None], params)
         counts["lidar"] += F.add_lidar_priors(graph, p, k_idx, problem.lidar_kp[p, k_idx], sig,
                                               noise)
+        at = None if params.lidar.bone_vector_scope == "all" else seen[p, k_idx]
         counts["lidar_bone"] += F.add_lidar_bone_vectors(graph, p, k_idx, problem.lidar_kp[p, k_idx],
-                                                         sig, bones, params, noise)
+                                                         sig, bones, params, noise, at)
         counts["smooth"] += F.add_joint_smoothness(graph, p, k_idx, t_s, params)
         if params.bones.enabled:
             counts["bone"] += F.add_bone_lengths(graph, p, k_idx, lengths[p], bones,

@@ -9,6 +9,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+
+from freecap_graph.core.skeleton import SMPL24
+
+# knees, ankles, feet, elbows, wrists, hands
+LIMB_JOINTS = tuple(SMPL24.joint_names.index(n) for n in (
+    "left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot",
+    "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hand", "right_hand"))
 
 @dataclass(frozen=True)
 class LidarNoise:
@@ -16,10 +24,16 @@ class LidarNoise:
     joints (global translation: LiveHPS has ~97 mm PST against ~58 mm PS), so it is
     modelled in two parts: an absolute ``PriorFactorPoint3`` per joint with ``sigma_m``,
     and a relative ``BetweenFactorPoint3`` per bone (parent to child vector) with
-    ``bone_vector_sigma_m`` (0 disables). Both scale with confidence, range, points."""
+    ``bone_vector_sigma_m`` (0 disables). Both scale with confidence, range, points.
+
+    ``bone_vector_scope``: ``camera_states`` adds bone vectors only at the states where a
+    camera observes the person (their job is to keep reprojections from bending the
+    skeleton; without a camera they double-count the LiDAR's own, temporally correlated
+    error and cost PS, BENCHMARKS.md); ``all`` adds them everywhere."""
 
     sigma_m: float = 0.09
     bone_vector_sigma_m: float = 0.035
+    bone_vector_scope: Literal["camera_states", "all"] = "camera_states"
     range_ref_m: float = 15.0
     points_ref: int = 300
     max_sigma_m: float = 0.5
@@ -38,7 +52,21 @@ class ReprojectionNoise:
 
 @dataclass(frozen=True)
 class JointSmoothness:
-    sigma_accel_mps2: float = 30.0
+    """Constant-velocity model of each joint (white-noise acceleration).
+
+    ``sigma_accel_mps2`` for the trunk, head and shoulders; ``sigma_accel_limb_mps2`` (None:
+    the same) for knees, ankles, feet, elbows, wrists and hands, which accelerate far more
+    (a foot at heel strike, a hand in a wave)."""
+
+    sigma_accel_mps2: float = 60.0
+    sigma_accel_limb_mps2: float | None = 200.0
+
+    def sigma_per_joint(self) -> np.ndarray:
+        """(24,) acceleration sigma of each SMPL-24 joint, m/s^2."""
+        s = np.full(24, float(self.sigma_accel_mps2))
+        if self.sigma_accel_limb_mps2 is not None:
+            s[list(LIMB_JOINTS)] = self.sigma_accel_limb_mps2
+        return s
 
 
 @dataclass(frozen=True)

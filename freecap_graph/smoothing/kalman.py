@@ -26,7 +26,8 @@ import numpy as np
 @dataclass(frozen=True)
 class KalmanParams:
     """Attributes:
-        sigma_accel_mps2: white-noise acceleration density of a joint.
+        sigma_accel_mps2: white-noise acceleration density of a joint; a float, or a
+            (24,) tuple with one value per joint.
         init_sigma_vel_mps: initial velocity uncertainty of a new track.
         huber_k: Huber threshold in sigmas for camera keypoints.
         iterations: iterated-EKF relinearisations of the projection.
@@ -36,7 +37,7 @@ class KalmanParams:
         bone_sigma_m: sigma of the bone-length pseudo-measurements.
     """
 
-    sigma_accel_mps2: float = 8.0
+    sigma_accel_mps2: float | tuple[float, ...] = 8.0
     init_sigma_vel_mps: float = 1.5
     huber_k: float = 1.345
     iterations: int = 2
@@ -45,11 +46,14 @@ class KalmanParams:
     bone_sigma_m: float = 0.02
 
 
-def _cv_model(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+def _cv_model(dt: float, q) -> tuple[np.ndarray, np.ndarray]:
+    """Transition (6, 6) and process noise: (6, 6) for a scalar density ``q``, (J, 6, 6)
+    for a (J,) array of them."""
     I3 = np.eye(3)
     F = np.block([[I3, dt * I3], [np.zeros((3, 3)), I3]])
-    Q = q * np.block([[dt ** 3 / 3 * I3, dt ** 2 / 2 * I3], [dt ** 2 / 2 * I3, dt * I3]])
-    return F, Q
+    B = np.block([[dt ** 3 / 3 * I3, dt ** 2 / 2 * I3], [dt ** 2 / 2 * I3, dt * I3]])
+    q = np.asarray(q, float)
+    return F, (q[..., None, None] * B if q.ndim else q * B)
 
 
 def projection_jacobian(wTc: np.ndarray, K: np.ndarray, X: np.ndarray
@@ -153,7 +157,7 @@ class KalmanBank:
         alive = np.zeros(S, bool)
         alive[list(self.slot_of.values())] = True
         if self.hist and self.t_last is not None:
-            Fm, Q = _cv_model(t - self.t_last, p.sigma_accel_mps2 ** 2)
+            Fm, Q = _cv_model(t - self.t_last, np.asarray(p.sigma_accel_mps2, float) ** 2)
             last = self.hist[-1]
             x_p = last.x_f @ Fm.T
             P_p = Fm @ last.P_f @ Fm.T + Q

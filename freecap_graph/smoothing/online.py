@@ -271,10 +271,11 @@ class _PersonTrack:
         self.bone_hist.append(np.where(okb, d, np.nan))
         if len(self.states) >= 2:
             (k0, t0), (k1, t1) = self.states[-2], self.states[-1]
+            sig_acc = p.joint_smoothness.sigma_per_joint()
             for j in range(24):
                 graph.add(F.constant_velocity_factor(keys.joint_key(s, j, k0), keys.joint_key(s, j, k1),
                                                      keys.joint_key(s, j, k), (t0, t1, t),
-                                                     p.joint_smoothness.sigma_accel_mps2))
+                                                     float(sig_acc[j])))
         if p.bones.enabled and len(self.bone_hist) >= 3:
             with np.errstate(all="ignore"):
                 lengths = np.nanmedian(np.stack(self.bone_hist), axis=0)
@@ -353,7 +354,7 @@ class _KalmanStage:
 
     def __init__(self, params: GraphParams, online: OnlineParams):
         self.params, self.online = params, online
-        kp = KalmanParams(sigma_accel_mps2=params.joint_smoothness.sigma_accel_mps2,
+        kp = KalmanParams(sigma_accel_mps2=tuple(params.joint_smoothness.sigma_per_joint()),
                           huber_k=params.reprojection.huber_k, max_gap_s=online.lag_s,
                           bone_sigma_m=params.bones.sigma_m)
         self.bank = KalmanBank(kp, max(1, int(round(online.lag_s * online.rate_hz))))

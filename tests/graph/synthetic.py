@@ -93,4 +93,4 @@ def synthetic_params():
     return dataclasses.replace(
         p, lidar=dataclasses.replace(p.lidar, sigma_m=0.05, bone_vector_sigma_m=0.0),
         reprojection=dataclasses.replace(p.reprojection, sigma_px=3.0),
-        joint_smoothness=JointSmoothness(8.0))
+        joint_smoothness=JointSmoothness(8.0, None))
