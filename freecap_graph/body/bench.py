@@ -3,7 +3,7 @@
     freecap bench smpl [--seeds 1000-1002] [--kinds walk run ...] [--duration-s 8]
                        [--rate-hz 10] [--noise-mm 30] [--noise-corr 0] [--regressor auto]
                        [--no-sim] [--sim-seeds 0] [--sim-persons 6] [--sim-frames 100]
-                       [--json OUT.json]
+                       [--graph [--graph-cameras 2]] [--json OUT.json]
     (or ``python -m freecap_graph.body.bench smpl ...`` until ``freecap bench`` lists it)
 
 Inputs are ground-truth SMPL-24 joints plus Gaussian noise of ``noise_sigma_mm`` per axis
@@ -179,6 +179,62 @@ def sim_cases(model, seeds: Sequence[int], persons: int, frames: int, noise_sigm
     return cases
 
 
+def _longest_run(ok: np.ndarray) -> slice:
+    """The longest run of True in a (F,) bool array (empty slice if none)."""
+    best, start, cur = (0, 0), None, 0
+    for f, v in enumerate(np.append(ok, False)):
+        if v and start is None:
+            start = f
+        elif not v and start is not None:
+            if f - start > best[1] - best[0]:
+                best = (start, f)
+            start = None
+    return slice(*best)
+
+
+def graph_cases(model, seeds: Sequence[int], persons: int, frames: int, cameras: int,
+                scene: str = "humanm3_like", min_frames: int = 20) -> list[Case]:
+    """People of simulated sessions with the offline factor graph's joints as input.
+
+    Each session (stand-in front-ends, ``cameras`` moving cameras) goes through PCM and the
+    offline graph (``pipeline.stages.run_pipeline``, SMPL stage off); every LiDAR track of
+    a true person gives one case: its longest run of frames with finite joints (at least
+    ``min_frames``), with the true SMPL parameters and ray-cast points of those frames.
+    """
+    from freecap_graph.pipeline.stages import PipelineParams, run_pipeline
+    from freecap_graph.sim.params import load_scene_params
+    from freecap_graph.sim.simulate import simulate
+
+    cases = []
+    for seed in seeds:
+        sp = load_scene_params(scene).with_overrides(persons=persons, frames=frames,
+                                                     cameras=cameras)
+        s = simulate(sp, int(seed), model=model)
+        gt, scans = s.ground_truth, s.scans
+        res = run_pipeline(s, "offline", dataclasses.replace(PipelineParams(), run_smpl=False))
+        pid_index = {int(p): i for i, p in enumerate(gt.person_ids)}
+        for i, tid in enumerate(res.joints.track_ids):
+            pid = int(gt.lidar_track_person[i]) if i < len(gt.lidar_track_person) else -1
+            if pid not in pid_index:
+                continue
+            p = pid_index[pid]
+            est = res.joints.joints_w[i]
+            run = _longest_run(np.isfinite(est).all((-1, -2))
+                               & np.isfinite(gt.joints_w[p]).all((-1, -2)))
+            if run.stop - run.start < min_frames:
+                continue
+            sm = gt.smpl[p]
+            pts = []
+            for f in range(run.start, run.stop):
+                sl = slice(int(scans.offsets[f]), int(scans.offsets[f + 1]))
+                mine = gt.point_person_ids[sl] == gt.person_ids[p]
+                pts.append(scans.points_w[sl][mine].astype(np.float64))
+            cases.append(Case(f"graph_s{seed}_t{int(tid)}", sm.theta[run], sm.beta,
+                              sm.trans[run], gt.joints_w[p, run], est[run], pts, pts,
+                              s.lidar_rate_hz))
+    return cases
+
+
 @dataclass
 class _Pool:
     """Frame-weighted sums of the metrics and timings."""
@@ -254,7 +310,8 @@ def run_smpl_benchmark(kinds: Sequence[str] | None = None, seeds: Sequence[int] 
                        regressor: Any = "auto", params: SmplSolverParams | None = None,
                        sim: bool = True, sim_seeds: Sequence[int] = (0,), sim_persons: int = 6,
                        sim_frames: int = 100, sucd_stride: int = 5, model=None,
-                       threads: int = 1, progress: Callable[[str], None] | None = None) -> dict:
+                       threads: int = 1, progress: Callable[[str], None] | None = None,
+                       graph: bool = False, graph_cameras: int = 2) -> dict:
     """Run the benchmark (module docs) and return its figures.
 
     Returns:
@@ -308,6 +365,20 @@ def run_smpl_benchmark(kinds: Sequence[str] | None = None, seeds: Sequence[int] 
             result["sim_joints_only"] = no_pts.summary()
             settings.update(sim_seeds=list(sim_seeds), sim_persons=sim_persons,
                             sim_frames=sim_frames)
+    result["graph"] = result["graph_joints_only"] = None
+    if graph:
+        cases = graph_cases(model, sim_seeds, sim_persons, sim_frames, graph_cameras)
+        with_pts, no_pts = _Pool(), _Pool()
+        for case in cases:
+            evaluate_case(case, model, params, reg, with_pts, True, sucd_stride)
+            evaluate_case(case, model, params, reg, no_pts, False, sucd_stride)
+            if progress:
+                progress(case.name)
+        if cases:
+            result["graph"] = with_pts.summary()
+            result["graph_joints_only"] = no_pts.summary()
+        settings.update(graph_cameras=graph_cameras, sim_seeds=list(sim_seeds),
+                        sim_persons=sim_persons, sim_frames=sim_frames)
     result["init"] = settings["init"]
     result["settings"] = settings
     return result
@@ -332,6 +403,9 @@ def register_bench_smpl(bench_subparsers) -> None:
     p.add_argument("--sim-persons", type=int, default=6,
                    help="people per session (humanm3_like: the first 3 wave in sync)")
     p.add_argument("--sim-frames", type=int, default=100)
+    p.add_argument("--graph", action="store_true",
+                   help="also fit the offline factor graph's output on the sim sessions")
+    p.add_argument("--graph-cameras", type=int, default=2)
     p.add_argument("--json", help="write the results here")
     p.set_defaults(func=run_bench_smpl_cmd)
 
@@ -347,7 +421,8 @@ def run_bench_smpl_cmd(args) -> int:
     res = run_smpl_benchmark(args.kinds, parse_seeds(args.seeds), args.duration_s,
                              args.rate_hz, args.noise_mm, args.noise_corr, reg, params,
                              not args.no_sim, parse_seeds(args.sim_seeds), args.sim_persons,
-                             args.sim_frames, progress=lambda name: logger.info("done %s", name))
+                             args.sim_frames, progress=lambda name: logger.info("done %s", name),
+                             graph=args.graph, graph_cameras=args.graph_cameras)
     print(format_table(res))
     if args.json:
         atomic_write_text(args.json, json.dumps(_jsonable(res), indent=2) + "\n")
@@ -360,7 +435,7 @@ def format_table(res: dict) -> str:
     cols = METRIC_KEYS + ("regress_fps", "refine_fps", "total_fps", "total_fps_cpu",
                           "input_j_err_ps_mm")
     lines = [f"init: {res['init']}", "set               " + " ".join(f"{c:>12s}" for c in cols)]
-    for name in ("procedural", "sim", "sim_joints_only"):
+    for name in ("procedural", "sim", "sim_joints_only", "graph", "graph_joints_only"):
         r = res.get(name)
         if r is None:
             continue

@@ -303,3 +303,22 @@ def test_bench_smpl_subcommand_runs_and_writes_json(tmp_path):
         assert key in res
     assert res["init"] == "tpose" and res["sim"] is None
     assert res["j_err_ps_mm"] < res["input_j_err_ps_mm"]
+
+
+def test_graph_cases_take_the_offline_graphs_joints_as_input():
+    from freecap_graph.body.bench import _longest_run, graph_cases
+    from freecap_graph.body.model import load_body_model
+
+    assert _longest_run(np.array([1, 1, 0, 1, 1, 1, 0], bool)) == slice(3, 6)
+    assert _longest_run(np.zeros(3, bool)) == slice(0, 0)
+    model = load_body_model("anny24")
+    cases = graph_cases(model, [0], persons=2, frames=30, cameras=1, scene="tiny",
+                        min_frames=10)
+    assert cases
+    for c in cases:
+        F = c.joints.shape[0]
+        assert F >= 10 and c.joints_in.shape == (F, 24, 3) and len(c.points) == F
+        assert np.isfinite(c.joints_in).all()
+        # the graph's output is an estimate, not the truth, but close to it
+        err = np.linalg.norm(c.joints_in - c.joints, axis=-1).mean()
+        assert 1e-4 < err < 0.3
