@@ -352,13 +352,21 @@ class _PersonStage:
 class _KalmanStage:
     """All people in one vectorised ``KalmanBank``; same interface as ``_PersonStage``."""
 
+    BONE_REFRESH_FRAMES = 5
+
     def __init__(self, params: GraphParams, online: OnlineParams):
         self.params, self.online = params, online
-        kp = KalmanParams(sigma_accel_mps2=tuple(params.joint_smoothness.sigma_per_joint()),
+        # the graph's sigma is that of a 3-state second difference / dt^2; under white-noise
+        # acceleration of density q its variance is (2 / 3) q / dt: convert to the density
+        dt = 1.0 / online.rate_hz
+        density = params.joint_smoothness.sigma_per_joint() * np.sqrt(1.5 * dt)
+        kp = KalmanParams(sigma_accel_mps2=tuple(density.tolist()),
                           huber_k=params.reprojection.huber_k, max_gap_s=online.lag_s,
                           bone_sigma_m=params.bones.sigma_m)
         self.bank = KalmanBank(kp, max(1, int(round(online.lag_s * online.rate_hz))))
         self.bone_hist: dict[int, deque] = {}
+        self.bone_cache: dict[int, np.ndarray] = {}
+        self.bone_count: dict[int, int] = {}
 
     def step(self, k, t, lag_k, lidar, cams):
         p = self.params
@@ -397,7 +405,12 @@ class _KalmanStage:
             d = np.linalg.norm(lo.kp[c] - lo.kp[a], axis=-1)
             ok = (lo.conf[a] > 0.3) & (lo.conf[c] > 0.3) & np.isfinite(d)
             h.append(np.where(ok, d, np.nan))
+            n_seen = self.bone_count[tid] = self.bone_count.get(tid, 0) + 1
             if len(h) < 10:
+                continue
+            # lengths move slowly: refresh the running estimate every few frames
+            if tid in self.bone_cache and n_seen % self.BONE_REFRESH_FRAMES:
+                out[tid] = self.bone_cache[tid]
                 continue
             D = np.stack(h)
             with np.errstate(all="ignore"):
@@ -406,9 +419,11 @@ class _KalmanStage:
                     warnings.simplefilter("ignore", RuntimeWarning)
                     med = np.nanmedian(D, 0)
                     L2 = np.nanmean(D ** 2, 0) - 3 * np.nanvar(D, 0)
-            out[tid] = np.sqrt(np.maximum(L2, (0.5 * med) ** 2))
+            out[tid] = self.bone_cache[tid] = np.sqrt(np.maximum(L2, (0.5 * med) ** 2))
         for tid in [t for t in self.bone_hist if t not in self.bank.slot_of and t not in lidar]:
             del self.bone_hist[tid]
+            self.bone_cache.pop(tid, None)
+            self.bone_count.pop(tid, None)
         return out
 
     def flush(self):
