@@ -254,6 +254,18 @@ def test_inference_handles_empty_sweeps_few_points_and_nan(tiny_session):
     assert np.array_equal(lp.keypoints_w, lp2.keypoints_w, equal_nan=True)
 
 
+def test_inference_on_scans_without_people(tiny_session):
+    scans = tiny_session.scans
+    est = LidarPoseEstimator.load(default_checkpoint_path("anny24"))
+    bg = LidarScans(scans.timestamps_s, scans.points_w, scans.offsets,
+                    np.full(len(scans.labels), -1, np.int32))
+    lp = est.predict(bg)
+    assert lp.keypoints_w.shape == (0, scans.num_frames, 24, 3)
+    empty = LidarScans(scans.timestamps_s, np.zeros((0, 3), np.float32),
+                       np.zeros(scans.num_frames + 1, np.int64), np.zeros(0, np.int32))
+    assert len(est.predict(empty).track_ids) == 0
+
+
 def test_bridge_replaces_the_stand_in_and_accepts_other_labels(tiny_session):
     s = with_learned_lidar_people(tiny_session)
     assert np.array_equal(s.lidar_people.track_ids, tiny_session.lidar_people.track_ids)
@@ -264,18 +276,25 @@ def test_bridge_replaces_the_stand_in_and_accepts_other_labels(tiny_session):
 
 
 def test_shipped_checkpoint_beats_the_mean_pose_on_a_held_out_scene(tiny_session):
-    meta = read_metadata(default_checkpoint_path("anny24"))
+    path = default_checkpoint_path("anny24")
+    meta = read_metadata(path)
     assert meta["model_name"] == "anny24" and meta["joint_convention"] == "smpl24"
+    assert path.stat().st_size < 5 * 2**20
+    est = LidarPoseEstimator.load(path)
     gt = tiny_session.ground_truth
-    lp = estimate_lidar_people(tiny_session.scans, gt.point_person_ids)
-    present = lp.present
-    pred = lp.keypoints_w[present]
-    truth = gt.joints_w[present]
-    # the trivial baseline: this scene's own mean root-relative pose (in the view frame,
-    # so it faces the LiDAR as the average person does), placed at the centroid
-    cen = extract_tracks(tiny_session.scans, gt.point_person_ids).centroids()[present]
-    v = view_frame_points(truth, cen)
-    base = world_from_view(np.broadcast_to(v.mean(0), v.shape), cen)
+    lp = est.predict(tiny_session.scans, gt.point_person_ids)
+    # sweeps that show enough of the body (a person hidden down to a few returns is out of
+    # reach of any LiDAR method, the stand-in included)
+    used = lp.present & (lp.num_points >= 30)
+    assert used.sum() >= 15
+    pred, truth = lp.keypoints_w[used], gt.joints_w[used]
+    # the trivial baseline: the training data's mean pose (the net's starting point, in the
+    # view frame) placed at the centroid
+    mean_view = np.concatenate([est.net.root_bias.numpy()[None],
+                                est.net.root_bias.numpy()[None]
+                                + est.net.rel_bias.numpy().reshape(23, 3)])
+    cen = extract_tracks(tiny_session.scans, gt.point_person_ids).centroids()[used]
+    base = world_from_view(np.broadcast_to(mean_view, truth.shape), cen)
     err_net, err_base = j_err_ps_m(pred, truth), j_err_ps_m(base, truth)
-    assert err_net < 0.75 * err_base, (err_net, err_base)
-    assert err_net < 0.12  # metres
+    assert err_net < 0.6 * err_base, (err_net, err_base)
+    assert err_net < 0.1, err_net  # metres
