@@ -16,6 +16,9 @@ def register(sub) -> None:
                         "about 10 ms per person-frame here)")
     p.add_argument("--oracle", action="store_true",
                    help="use ground-truth camera poses and associations (calibrated upper bound)")
+    p.add_argument("--frontend", choices=("standin", "learned"), default="standin",
+                   help="learned: LiDAR people tracked in the raw scans and posed by the "
+                        "learned LiDAR network (the session's lidar_people are ignored)")
     p.set_defaults(func=run)
 
 
@@ -34,7 +37,10 @@ def run(args) -> int:
     params = load_pipeline_params(args.config)
     if args.uncertainty:
         params = dataclasses.replace(params, uncertainty=True)
-    session = read_session(args.session, load_scans=False)
+    from freecap_graph.pipeline.frontends import apply_frontend
+
+    session = read_session(args.session, load_scans=args.frontend != "standin")
+    session = apply_frontend(session, args.frontend)
     if args.oracle and session.ground_truth is None:
         from freecap_graph.io.errors import InputError
         raise InputError(args.session, "ground_truth", "--oracle needs a session with ground truth")

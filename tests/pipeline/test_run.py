@@ -114,3 +114,40 @@ def test_uncertainty_output(tiny_session, tmp_path):
     assert np.nanmin(s) > 0.001 and np.nanmax(s) < 1.0  # between 1 mm and 1 m
     z = np.load(out / f"people/track_{int(session.lidar_people.track_ids[0])}/joints.npz")
     assert "joint_sigma_m" in z.files
+
+
+def test_learned_frontend_runs_from_raw_scans(tiny_session, tmp_path):
+    d, session = tiny_session
+    out = tmp_path / "learned"
+    r = _cli("run", str(d), "--frontend", "learned", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((out / "result.json").read_text())
+    tracks = [p for p in (out / "people").iterdir() if p.name.startswith("track_")]
+    assert tracks
+    rep = json.loads((out / "report.json").read_text())
+    # re-derived track -> person ground truth makes the learned tracks scoreable
+    assert 0 < rep["metrics"]["joints"]["mpjpe_ps_mm"] < 300
+    assert manifest["mode"] == "offline"
+
+
+def test_learned_frontend_without_scans_is_a_clear_error(tiny_session, tmp_path):
+    import shutil
+
+    d, _ = tiny_session
+    bare = tmp_path / "bare"
+    shutil.copytree(d, bare)
+    import yaml
+    meta = yaml.safe_load((bare / "session.yaml").read_text())
+    meta["lidar"].pop("scans", None)
+    (bare / "session.yaml").write_text(yaml.safe_dump(meta))
+    r = _cli("run", str(bare), "--frontend", "learned", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    assert "scans" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_track_person_by_points_majority_vote():
+    from freecap_graph.pipeline.frontends import track_person_by_points
+
+    labels = np.array([5, 5, 5, 7, 7, -1, 9])
+    truth = np.array([2, 2, 3, -1, -1, 4, 1])
+    assert track_person_by_points(labels, truth, np.array([5, 7, 9, 11])).tolist() == [2, -1, 1, -1]
