@@ -1,7 +1,7 @@
 """Raw mode against stand-in mode: MPJPE of the LiDAR front-end alone and of the offline
 pipeline, with the simulator's stand-in LiDAR outputs (``--frontend standin``) and with the
 raw-scan path (tracking + learned LiDAR pose network, ``--frontend learned``), on the same
-simulated sessions (6 people, 2 cameras, 100 LiDAR frames, seed 0).
+simulated sessions (6 people, or the preset's count if fewer, 2 cameras, 100 LiDAR frames, seed 0).
 
     python scripts/bench_raw_mode.py [--scenes humanm3_like,freemotion_like] [--json OUT]
 """
@@ -33,8 +33,9 @@ def main() -> int:
     logging.basicConfig(level=logging.WARNING)
     out = {}
     for scene in a.scenes.split(","):
-        sp = load_scene_params(scene).with_overrides(persons=a.persons, cameras=a.cameras,
-                                                     frames=a.frames)
+        base = load_scene_params(scene)
+        persons = min(a.persons, base.people.count)   # freemotion_like holds 1-3 people
+        sp = base.with_overrides(persons=persons, cameras=a.cameras, frames=a.frames)
         s0 = simulate(sp, a.seed)
         for fe in ("standin", "learned"):
             t = time.time()
