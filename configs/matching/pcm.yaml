@@ -43,13 +43,18 @@ optmatch:
   body_model: anny24
   min_vote_fraction: 0.3
   min_votes: 2
+  resolve_contested: true      # a pair whose votes do not clearly beat a rival's (sign test:
+  contested_z: 1.0             # v - r <= z sqrt(v + r)) is re-decided by agreement with the
+  max_rivals: 2                # poses of the clear pairs, on at most contest_frames frames
+  contest_frames: 12
 rejection:
   max_reproj_m: 0.45           # LiDAR joints are ~0.1 m off; people >= ~0.8 m apart
   smoothing_window_frames: 9
   min_frames: 3
   stride_frames: 1             # first rejection pass and completion on every frame
 streaming:
-  recheck_every_frames: 30
+  recheck_every_frames: 150     # periodic re-check (camera frames: 5 s) ...
+  recheck_unmatched_frames: 30  # ... every 1 s while a camera track in view is unmatched
   degrade_m: 0.45
   degrade_frames: 5
   min_recheck_gap_frames: 10   # at most one online re-check per 10 frames

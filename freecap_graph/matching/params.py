@@ -209,6 +209,14 @@ class OptMatchParams:
         min_vote_fraction: after the final Hungarian on Q, a pair is kept only if it won at
             least this fraction of the OptMatch frames in which both tracks were present.
         min_votes: ... and at least this many frames.
+        resolve_contested: a pair whose votes do not clearly beat those of a rival (see
+            ``contested_z``) is re-decided by which candidate agrees best with the poses of
+            the clear pairs, on frames its camera track shares with them.
+        contested_z: a pair with v votes is contested by a rival with r votes when
+            ``v - r <= contested_z * sqrt(v + r)`` (sign test; 0 = ties only).
+        max_rivals: at most this many rivals (most votes first, then most similar body
+            pose) are tried per contested pair (one more for a split track).
+        contest_frames: a contest is decided on at most this many frames.
     """
 
     n_iter: int = 2
@@ -219,10 +227,15 @@ class OptMatchParams:
     body_model: str = "anny24"
     min_vote_fraction: float = 0.3
     min_votes: int = 2
+    resolve_contested: bool = True
+    contested_z: float = 1.0
+    max_rivals: int = 2
+    contest_frames: int = 12
 
     def __post_init__(self) -> None:
-        _non_negative(self, "n_iter", "lambda0")
-        _positive(self, "stride_frames", "min_votes", "max_proposals", "max_refined")
+        _non_negative(self, "n_iter", "lambda0", "contested_z")
+        _positive(self, "stride_frames", "min_votes", "max_proposals", "max_refined",
+                  "max_rivals", "contest_frames")
         if not 0.0 <= self.min_vote_fraction <= 1.0:
             raise ValueError(f"min_vote_fraction: must be in [0, 1], "
                              f"got {self.min_vote_fraction}")
@@ -269,7 +282,9 @@ class StreamingParams:
     """Online (incremental) use.
 
     Attributes:
-        recheck_every_frames: re-decide the associations at least this often.
+        recheck_every_frames: re-decide the associations at least this often ...
+        recheck_unmatched_frames: ... or this often while a camera track in view has no
+            LiDAR partner (evidence for it is still accumulating).
         degrade_m: an associated pair whose reprojection error (metres at depth) stays
             above this ...
         degrade_frames: ... for this many consecutive frames triggers a re-check (so does
@@ -278,14 +293,16 @@ class StreamingParams:
         recheck_window_frames: an online re-check decides on this many recent frames.
     """
 
-    recheck_every_frames: int = 30
+    recheck_every_frames: int = 150
+    recheck_unmatched_frames: int = 30
     degrade_m: float = 0.45
     degrade_frames: int = 5
     min_recheck_gap_frames: int = 10
     recheck_window_frames: int = 300
 
     def __post_init__(self) -> None:
-        _positive(self, "recheck_every_frames", "degrade_m", "degrade_frames",
+        _positive(self, "recheck_every_frames", "recheck_unmatched_frames", "degrade_m",
+                  "degrade_frames",
                   "min_recheck_gap_frames", "recheck_window_frames")
 
 

@@ -18,7 +18,18 @@ core frame by frame and ends in the same decision):
 3. **OptMatch** (only if the gate fails): on every ``optmatch.stride_frames``-th frame, the
    frame-level matching of ``optmatch.py``; its winning pairs vote into Q, and a final
    Hungarian on Q gives the sequence-level matching (pairs need ``optmatch.min_votes``
-   votes and ``optmatch.min_vote_fraction`` of the frames they were co-visible in).
+   votes and ``optmatch.min_vote_fraction`` of the frames they were co-visible in, and
+   body poses that do not disagree, see step 5).
+   **Contests.** Where a camera track sees few people with similar body poses, any of
+   them fits a single-pair PnP in a frame where it is alone, so OptMatch's votes for its
+   partner split between them and the winner of Q is a coin flip; and since a pair is
+   otherwise only ever judged under poses it helped to estimate, a wrong one looks
+   consistent wherever it is alone or dominant (and can push a right one out). A pair
+   whose votes do not clearly beat a rival's (sign test, ``optmatch.contested_z``) is
+   therefore re-decided: each candidate partner is posed together with the uncontested
+   pairs on frames where they share the image, and the one that agrees best with them
+   wins (``optmatch.resolve_contested``). A camera track left unmatched only because its
+   votes split the same way gets the best candidate if that reprojects there.
 4. **Rejection.** Per-frame PnP on the chosen pairs (every ``rejection.stride_frames``-th
    frame, without LM refinement); each pair's per-frame reprojection errors are smoothed by
    a running median and averaged; a pair above ``rejection.max_reproj_m`` is dropped (a
@@ -28,8 +39,9 @@ core frame by frame and ends in the same decision):
    scored against every camera track by its median reprojection error over the frames
    where both are present and the pose is valid, and a Hungarian (respecting the tracks'
    temporal overlaps) adds the pairs below ``rejection.max_reproj_m`` whose body poses do
-   not disagree (mean similarity not below ``similarity.min_cosine`` where known: two
-   people one behind the other reproject alike); the rejection test is repeated on the
+   not disagree (mean similarity, as such or with one pose mirrored left/right, not below
+   ``similarity.min_cosine`` where known: two people one behind the other reproject
+   alike, and body pose cannot tell left from right); the rejection test is repeated on the
    result (``assignment.complete``). This recovers short tracks that
    OptMatch saw in too few of its frames, e.g. after an id switch.
 6. **Trajectory.** The per-frame poses of the final pairs form the coarse ``wTc`` per
@@ -81,10 +93,13 @@ from freecap_graph.matching.optmatch import (
 from freecap_graph.matching.params import PcmParams
 from freecap_graph.matching.posing import FramePoses, frame_poses, project_per_frame
 from freecap_graph.matching.similarity import (
+    _compatible,
     assign_tracks,
     frame_cosine_similarity,
     mean_similarity,
+    mirror_unit_pose,
     normalise_body_pose,
+    overlap_frames,
     quantise_sum,
 )
 
@@ -122,6 +137,8 @@ class PcmDiagnostics:
         optmatch_frames: number of frames OptMatch ran on.
         rejected: pairs dropped by the reprojection test, with their score (metres).
         completed: pairs added by the completion step (step 5).
+        resolved: OptMatch pairs replaced by a better-agreeing partner of their camera
+            track (contests, step 3).
     """
 
     path: Literal["c_init", "optmatch", "none"]
@@ -136,6 +153,7 @@ class PcmDiagnostics:
     optmatch_frames: int
     rejected: tuple[tuple[int, int, float], ...]
     completed: tuple[Pair, ...] = ()
+    resolved: tuple[Pair, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -337,6 +355,7 @@ class PcmCore:
         self.grid = _Grid(("sim_q", "sim_n", "votes", "copresent"))
         self.matches: dict[int, FrameMatch] = {}
         self._pose_cache: dict[tuple, tuple] = {}
+        self._mirror: dict[tuple, float] = {}   # ((lidar, camera), frames) -> similarity
         self._params_other: PcmParams | None = None
         self.lidar_presence = _Presence()
         self.camera_presence = _Presence()
@@ -680,15 +699,207 @@ class PcmCore:
                             self.grid.get("sim_n", lids, cids), p.similarity.min_common_frames)
         return S, self._assign(-S, -p.similarity.min_cosine, lids, cids, pl, pc)
 
-    def q_matching(self, lids, cids, pl, pc) -> tuple[np.ndarray, np.ndarray, list[Pair]]:
-        """Votes Q, co-presence and the Hungarian on Q (OptMatch frames so far)."""
+    def mirrored_similarity(self, pairs: list[Pair]) -> np.ndarray:
+        """Mean cosine similarity of each pair's body poses with one of them mirrored
+        left/right (NaN with fewer than ``similarity.min_common_frames`` common frames).
+        Computed on demand (and cached) for the few pairs that need it."""
+        todo = [pr for pr in dict.fromkeys(pairs) if (pr, self.num_frames) not in self._mirror]
+        if todo:
+            mq = np.zeros(len(todo), np.int64)
+            mn = np.zeros(len(todo), np.int64)
+            for cf in self._chunks:
+                lrow = {int(v): k for k, v in enumerate(cf.lidar_ids)}
+                crow = {int(v): k for k, v in enumerate(cf.camera_ids)}
+                for k, (a, b) in enumerate(todo):
+                    if a in lrow and b in crow:
+                        lu = mirror_unit_pose(normalise_body_pose(cf.lidar_bp[lrow[a]]))
+                        cu = normalise_body_pose(cf.camera_bp[crow[b]])
+                        q, n = quantise_sum(*frame_cosine_similarity(lu[None], cu[None]))
+                        mq[k] += q[0, 0]
+                        mn[k] += n[0, 0]
+            sf = mean_similarity(mq, mn, self.params.similarity.min_common_frames)
+            for pr, v in zip(todo, sf.tolist()):
+                self._mirror[(pr, self.num_frames)] = v
+        return np.array([self._mirror[(pr, self.num_frames)] for pr in pairs], np.float64)
+
+    def pose_disagrees(self, lids, cids, S: np.ndarray, where: np.ndarray) -> np.ndarray:
+        """(P, M) True where the body poses disagree, judged only ``where`` (False
+        elsewhere): the mean similarity ``S`` and that with the pose mirrored left/right
+        are both below ``similarity.min_cosine`` (unknown never disagrees). Body pose
+        alone cannot tell a pose from its mirror image, which a camera front-end may
+        confuse, so that counts against no pair."""
+        out = where & (S < self.params.similarity.min_cosine)
+        r, c = np.nonzero(out)
+        if len(r):
+            SF = self.mirrored_similarity([(int(lids[i]), int(cids[k]))
+                                           for i, k in zip(r.tolist(), c.tolist())])
+            out[r, c] = ~(SF >= self.params.similarity.min_cosine)
+        return out
+
+    def q_matching(self, lids, cids, pl, pc, S: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, list[Pair]]:
+        """Votes Q, co-presence and the Hungarian on Q (OptMatch frames so far).
+
+        With the similarity matrix ``S``, pairs whose body poses disagree
+        (:meth:`pose_disagrees`) are not eligible, as in the completion step: a frame's
+        winning proposal can pair two people whose poses differ when their reprojections
+        happen to agree (one behind the other)."""
         om = self.params.optmatch
         votes = self.grid.get("votes", lids, cids)
         cop = self.grid.get("copresent", lids, cids)
         ok = (votes >= om.min_votes) & (votes >= om.min_vote_fraction * cop)
+        if S is not None:
+            ok &= ~self.pose_disagrees(lids, cids, S, ok)
         cand = self._assign(np.where(ok, -votes.astype(np.float64), np.inf), 0.0, lids, cids,
                             pl, pc)
         return votes, cop, cand
+
+    def _candidates(self, rows: np.ndarray, k: int, votes: np.ndarray, S: np.ndarray,
+                    lids, cids) -> np.ndarray:
+        """The LiDAR rows among ``rows`` that may partner camera column ``k``: those with
+        votes whose body poses do not disagree, and those without votes whose poses agree
+        (``S`` at least ``similarity.min_cosine``); most votes first, then most similar."""
+        voted = rows[votes[rows, k] > 0]
+        if len(voted):
+            where = np.zeros(S.shape, bool)
+            where[voted, k] = True
+            voted = voted[~self.pose_disagrees(lids, cids, S, where)[voted, k]]
+        rows = np.concatenate([voted, rows[(votes[rows, k] == 0)
+                                           & (S[rows, k] >= self.params.similarity.min_cosine)]])
+        sim = np.nan_to_num(S[rows, k], nan=-2.0)
+        return rows[np.lexsort((-sim, -votes[rows, k]))]
+
+    def contested(self, pairs: list[Pair], votes: np.ndarray, S: np.ndarray, lids, cids,
+                  pl, pc) -> dict[Pair, list[int]]:
+        """The pairs of ``pairs`` whose OptMatch votes do not clearly beat a rival, each
+        with the LiDAR tracks to try instead (at most ``optmatch.max_rivals``).
+
+        The candidates for camera track b instead of a are the other LiDAR tracks present
+        in frames where a and b are (both cannot be right) that may partner b
+        (:meth:`_candidates`), most votes first, then most similar pose. With v votes for the
+        pair and r for the strongest candidate (r > 0), the pair is contested when
+        ``v - r <= optmatch.contested_z * sqrt(v + r)``: a sign test; which of the two wins
+        a frame is then close to a coin flip, as it is when the camera sees few people
+        with similar poses (any of them fits a single-pair PnP where it is alone)."""
+        om, ap = self.params.optmatch, self.params.assignment
+        li = {int(v): k for k, v in enumerate(lids)}
+        ci = {int(v): k for k, v in enumerate(cids)}
+        out: dict[Pair, list[int]] = {}
+        for a, b in pairs:
+            i, k = li[a], ci[b]
+            both = (pl[i] & pc[k]).astype(np.int64)
+            rows = np.flatnonzero(pl.astype(np.int64) @ both > ap.max_fragment_overlap_frames)
+            rows = self._candidates(rows[rows != i], k, votes, S, lids, cids)
+            if len(rows) == 0 or votes[rows[0], k] == 0:
+                continue
+            v, r = int(votes[i, k]), int(votes[rows[0], k])
+            if v - r <= om.contested_z * np.sqrt(v + r):
+                out[(a, b)] = [int(lids[q]) for q in rows[:om.max_rivals]]
+        return out
+
+    def split_tracks(self, pairs: list[Pair], votes: np.ndarray, cop: np.ndarray,
+                     S: np.ndarray, lids, cids, pl, pc) -> dict[int, list[int]]:
+        """Camera tracks left without a partner only because OptMatch's votes split, each
+        with the LiDAR tracks to try (at most ``1 + optmatch.max_rivals``).
+
+        A camera track b qualifies when none of ``pairs`` has it, its two best candidates
+        (present with b, body poses not disagreeing; most votes first, then most similar
+        pose) have v >= ``optmatch.min_votes`` and r > 0 votes that together would have
+        passed ``optmatch.min_vote_fraction``, and v and r are contested (see
+        :meth:`contested`)."""
+        om, ap = self.params.optmatch, self.params.assignment
+        taken = {b for _, b in pairs}
+        ci = {int(v): k for k, v in enumerate(cids)}
+        out: dict[int, list[int]] = {}
+        for b, k in ci.items():
+            if b in taken:
+                continue
+            rows = np.flatnonzero(votes[:, k] > 0)
+            if len(rows) < 2 or votes[rows, k].max() < om.min_votes:
+                continue
+            rows = np.flatnonzero(pl.astype(np.int64) @ pc[k].astype(np.int64)
+                                  > ap.max_fragment_overlap_frames)
+            rows = self._candidates(rows, k, votes, S, lids, cids)
+            if len(rows) < 2:
+                continue
+            v, r = int(votes[rows[0], k]), int(votes[rows[1], k])
+            if (v >= om.min_votes and r > 0 and v + r >= om.min_vote_fraction * cop[rows[0], k]
+                    and v - r <= om.contested_z * np.sqrt(v + r)):
+                out[b] = [int(lids[q]) for q in rows[:1 + om.max_rivals]]
+        return out
+
+    def resolve_contested(self, pairs: list[Pair], votes: np.ndarray, cop: np.ndarray,
+                          S: np.ndarray, lids, cids, pl, pc
+                          ) -> tuple[list[Pair], list[Pair]]:
+        """Decide the contested pairs (:meth:`contested`) and the split camera tracks
+        (:meth:`split_tracks`) by agreement with the clear pairs.
+
+        Each candidate (a', b) is posed together with the uncontested pairs on at most
+        ``optmatch.contest_frames`` frames (evenly spread) in which b, every candidate and
+        at least one uncontested pair are present; its score is the mean over frames of
+        the mean error of the pairs present, each capped at ``pnp.frame_outlier_m``. A
+        wrong partner either reprojects badly itself or drags the pose away from the
+        others; frames where b is alone cannot tell and are not used. The best candidate
+        replaces a contested pair; a split track takes it if its own mean error there is
+        below ``rejection.max_reproj_m``. With fewer than ``rejection.min_frames`` such
+        frames nothing changes. Candidates must be compatible (no temporal overlap) with
+        the partners their tracks already have.
+
+        Returns the new pairs and the contested pairs that were replaced."""
+        p = self.params
+        cont = self.contested(pairs, votes, S, lids, cids, pl, pc)
+        split = self.split_tracks(pairs, votes, cop, S, lids, cids, pl, pc)
+        clear = [pr for pr in pairs if pr not in cont]
+        if not (cont or split) or not clear:
+            return list(pairs), []
+        li = {int(v): k for k, v in enumerate(lids)}
+        ci = {int(v): k for k, v in enumerate(cids)}
+        mo = p.assignment.max_fragment_overlap_frames
+        ovl_l = overlap_frames(pl, pl) > mo
+        ovl_c = overlap_frames(pc, pc) > mo
+        cap = p.pnp.frame_outlier_m
+        r_cl = np.array([li[a] for a, _ in clear])
+        c_cl = np.array([ci[b] for _, b in clear])
+        pres_cl = pl[r_cl] & pc[c_cl]                                        # (n, F)
+        out = {(li[a], ci[b]) for a, b in pairs}
+        changed = []
+        todo = [((a, b), [a] + rivals, int(votes[li[a], ci[b]]))
+                for (a, b), rivals in cont.items()]
+        order = sorted(todo, key=lambda t: (-t[2], t[0]))
+        order += sorted((((None, b), cands, int(votes[li[cands[0]], ci[b]]))
+                         for b, cands in split.items()), key=lambda t: (-t[2], t[0][1]))
+        for (a, b), cands, _ in order:
+            k = ci[b]
+            rest = out - {(li[a], k)} if a is not None else out
+            alts = [q for q in cands if _compatible(li[q], k, rest, ovl_l, ovl_c)]
+            if len(alts) < (2 if a is not None else 1) or (a is not None and alts[0] != a):
+                continue
+            ar = np.array([li[q] for q in alts])
+            fr = np.flatnonzero(pc[k] & pl[ar].all(axis=0) & pres_cl.any(axis=0))
+            if len(fr) < p.rejection.min_frames:
+                continue
+            if len(fr) > p.optmatch.contest_frames:
+                fr = fr[np.linspace(0, len(fr) - 1, p.optmatch.contest_frames).astype(int)]
+            used = [pr for pr, pres in zip(clear, pres_cl[:, fr].any(axis=1)) if pres]
+            scores, own = [], []
+            for q in alts:
+                ev = self.evaluate(used + [(q, b)], lids, cids, pl, pc, fr, refine=False)
+                e = np.minimum(ev.err_m[:, fr], cap)
+                e[:, ev.status[fr] != 0] = cap
+                n = np.isfinite(e).sum(axis=0)
+                per_frame = np.where(n > 0, np.nansum(e, axis=0) / np.maximum(n, 1), cap)
+                scores.append(float(per_frame.mean()))
+                mine = e[ev.pairs.index((q, b))]
+                own.append(float(np.nanmean(mine)) if np.isfinite(mine).any() else cap)
+            j = int(np.argmin(scores))
+            best = alts[j]
+            if a is None:
+                if own[j] < p.rejection.max_reproj_m:
+                    out = out | {(li[best], k)}
+            elif best != a:
+                out = rest | {(li[best], k)}
+                changed.append((a, b))
+        return sorted((int(lids[r]), int(cids[c])) for r, c in out), changed
 
     def _assign(self, cost, max_cost, lids, cids, pl, pc, existing=None) -> list[Pair]:
         if cost.size == 0:
@@ -744,7 +955,13 @@ class PcmCore:
             path = "optmatch"
             if window is None:
                 self.ensure_optmatch()
-            votes, cop, cand = self.q_matching(lids, cids, pl, pc)
+            votes, cop, cand = self.q_matching(lids, cids, pl, pc, S)
+        # contested OptMatch pairs are decided by how well each candidate agrees with the
+        # clear pairs (a pair is otherwise only ever tested posed with itself, and so looks
+        # consistent wherever it is alone or dominant)
+        resolved: list[Pair] = []
+        if path == "optmatch" and p.optmatch.resolve_contested:
+            cand, resolved = self.resolve_contested(cand, votes, cop, S, lids, cids, pl, pc)
         # rejection and completion on every rejection.stride_frames-th frame, unrefined;
         # then the final pairs on every frame, refined, with a last (strict) rejection
         sub = frames[frames % p.rejection.stride_frames == 0]
@@ -755,7 +972,8 @@ class PcmCore:
         more = kept
         if p.assignment.complete and kept:
             C = self.completion_costs(ev_sub, lids, cids, pl, pc)
-            C[S < p.similarity.min_cosine] = np.nan   # body poses must not disagree
+            # body poses must not disagree
+            C[self.pose_disagrees(lids, cids, S, C < p.rejection.max_reproj_m)] = np.nan
             li = {int(v): k for k, v in enumerate(lids)}
             ci = {int(v): k for k, v in enumerate(cids)}
             for a, b, _ in rejected:           # a rejected pair is not proposed again
@@ -770,7 +988,8 @@ class PcmCore:
             path=path, lidar_ids=lids, camera_ids=cids, similarity=S,
             c_init=tuple(c_init), gate_translation_var_cm2=jitter, gate_passed=gate_ok,
             votes=votes, copresent=cop, optmatch_frames=len(self.matches),
-            rejected=tuple(rejected), completed=tuple(pr for pr in added if pr in set(final)))
+            rejected=tuple(rejected), completed=tuple(pr for pr in added if pr in set(final)),
+            resolved=tuple(resolved))
         return _Decision(tuple(final), ev_final, diag)
 
     def result(self) -> PcmResult:

@@ -19,9 +19,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from freecap_graph.core.skeleton import SMPL24
+
 # Per-frame cosine similarities are accumulated as int64 multiples of 2**-40.
 SIM_QUANTUM = 2.0 ** -40
 _MIN_POSE_NORM_RAD = 1e-6
+# left/right swap of the 23 body joints (SMPL joints 1..23; the pelvis maps to itself)
+_BODY_FLIP = SMPL24.flip_permutation()[1:] - 1
+_FLIP_69 = (3 * _BODY_FLIP[:, None] + np.arange(3)[None, :]).reshape(-1)
+_SIGN_69 = np.tile(np.array([1.0, -1.0, -1.0]), 23)
 
 
 def normalise_body_pose(body_pose: np.ndarray) -> np.ndarray:
@@ -41,6 +47,20 @@ def normalise_body_pose(body_pose: np.ndarray) -> np.ndarray:
         out = v / n
     out[~(n[..., 0] > _MIN_POSE_NORM_RAD)] = np.nan
     return out
+
+
+def mirror_unit_pose(unit: np.ndarray) -> np.ndarray:
+    """Left/right mirror image of flattened body poses (output of
+    :func:`normalise_body_pose`): the reflection x -> -x of the SMPL canonical frame swaps
+    left and right joints and negates y and z of each axis-angle.
+
+    The map is a signed permutation and its own inverse, so it keeps unit length and
+    ``cos(l, mirror(c)) == cos(mirror(l), c)``.
+
+    Args:
+        unit: (..., 69) flattened poses of SMPL joints 1..23.
+    """
+    return unit[..., _FLIP_69] * _SIGN_69
 
 
 def frame_cosine_similarity(lidar_unit: np.ndarray, camera_unit: np.ndarray

@@ -9,15 +9,19 @@ moment.
 
 The camera's clock offset (``clock.py``) is estimated from its first
 ``timing.offset_window_s`` seconds, so processing starts once that window (and LiDAR data
-covering it) has arrived; the first updates then come in one batch.
+covering it) has arrived; the first updates then come in one batch. Frames of such a
+backlog (all but the newest ``streaming.min_recheck_gap_frames``) are already late for a
+live consumer: they feed OptMatch but get no decision and no pose (``valid`` False).
 
 Associations are re-decided (the decision of ``pcm.py``, with per-frame poses cached) when
 
 - a track id appears that has not been seen before (a new person, or an id switch),
 - an associated track has been absent for ``streaming.degrade_frames`` frames,
 - an associated pair's reprojection error has stayed above ``streaming.degrade_m`` for
-  ``streaming.degrade_frames`` frames (its cost degraded), or
-- ``streaming.recheck_every_frames`` frames have passed since the last decision,
+  ``streaming.degrade_frames`` frames (its cost degraded; both once per episode: a pair
+  that stays absent or bad does not trigger again until it has been back), or
+- ``streaming.recheck_every_frames`` frames have passed since the last decision
+  (``streaming.recheck_unmatched_frames`` while a camera track in view is unmatched),
 
 but at most once every ``streaming.min_recheck_gap_frames`` frames. An online re-check
 decides on the last ``streaming.recheck_window_frames`` frames only (with the body-pose
@@ -256,7 +260,26 @@ class StreamingPCM:
         cf = align_camera_frames(lidar, cam, self.intrinsics, self.params,
                                  frame_offset=self.core.num_frames)
         frames = self.core.ingest(cf, stamps.timestamps_s)
-        return [self._online(f) for f in frames]
+        gap = self.params.streaming.min_recheck_gap_frames
+        if final or len(frames) <= 2 * gap:
+            return [self._online(f) for f in frames]
+        # a backlog (the clock-offset window just closed): its frames are already late for
+        # a live consumer, so they get OptMatch votes but no decision and no pose; the
+        # decision is taken once, on the newest frames
+        out = [self._backlog(f) for f in frames[:-gap]]
+        self._due = True
+        self._since_check = max(self._since_check, gap)
+        return out + [self._online(f) for f in frames[-gap:]]
+
+    def _backlog(self, f: int) -> FrameUpdate:
+        core = self.core
+        if core.optmatch_due(f):
+            core.run_optmatch(f)
+        self._seen_l |= set(core.lidar_presence.per_frame[f].tolist())
+        self._seen_c |= set(core.camera_presence.per_frame[f].tolist())
+        self._since_check += 1
+        return FrameUpdate(f, float(core.frame_time(f)), np.full((4, 4), np.nan), False,
+                           float("nan"), self._assoc, False)
 
     def _camera_people(self, ready: list[tuple]) -> CameraPeople:
         ids = np.unique(np.concatenate([r[1] for r in ready]))
@@ -282,7 +305,9 @@ class StreamingPCM:
         self._seen_l |= lset
         self._seen_c |= cset
         self._since_check += 1
-        if self._since_check >= sp.recheck_every_frames:
+        unmatched = bool(cset - {c for _, c in self._pairs})
+        if self._since_check >= (sp.recheck_unmatched_frames if unmatched
+                                 else sp.recheck_every_frames):
             self._due = True
         rec = core.frame_pose(f, self._pairs)
         errs = {}
@@ -295,7 +320,8 @@ class StreamingPCM:
             e = errs.get(pr, np.nan)
             self._bad[pr] = self._bad.get(pr, 0) + 1 if (present and not e <= sp.degrade_m) \
                 else 0
-            if self._absent[pr] >= sp.degrade_frames or self._bad[pr] >= sp.degrade_frames:
+            # once per episode: a pair that stays absent or bad does not re-trigger
+            if self._absent[pr] == sp.degrade_frames or self._bad[pr] == sp.degrade_frames:
                 self._due = True
         trigger = self._due and self._since_check >= sp.min_recheck_gap_frames
         if trigger:
@@ -306,8 +332,10 @@ class StreamingPCM:
             if new_pairs != self._pairs:
                 logger.debug("%s frame %d: associations %s -> %s", core.camera_id, f,
                              self._pairs, new_pairs)
+            kept = set(new_pairs) & set(self._pairs)
+            self._absent = {pr: n for pr, n in self._absent.items() if pr in kept}
+            self._bad = {pr: n for pr, n in self._bad.items() if pr in kept}
             self._pairs = new_pairs
-            self._absent, self._bad = {}, {}
             self._since_check = 0
             rec = core.frame_pose(f, self._pairs)
         t = float(core.frame_time(f))
