@@ -20,12 +20,12 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from freecap_graph.body.model import BodyModel
 from freecap_graph.body.solver import CheckpointError
 from learned.lidar_pose.net import NUM_FRAME_FEATURES, NUM_MOTION_FEATURES, LidarPoseNet, NetConfig
-from learned.smpl_solver.checkpoint import model_fingerprint
+from learned.smpl_solver.checkpoint import model_fingerprint, read_metadata, save_net
 
 FORMAT = "freecap.lidar_pose"
 VERSION = "1"
@@ -60,23 +60,7 @@ def save_checkpoint(path: str | Path, net: LidarPoseNet, model: BodyModel, train
         "min_points": str(int(min_points)), "sigma_ref_m": repr(float(sigma_ref_m)),
         "net": json.dumps(net.cfg.to_dict()), "training": json.dumps(training, sort_keys=True),
     }
-    tensors = {k: v.detach().to(torch.float32).contiguous() for k, v in net.state_dict().items()}
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path), metadata=meta)
-
-
-def read_metadata(path: str | Path) -> dict[str, str]:
-    """The metadata of a checkpoint (CheckpointError if unreadable)."""
-    from safetensors import safe_open
-
-    p = Path(path)
-    if not p.is_file():
-        raise CheckpointError(f"{p}: no such checkpoint file")
-    try:
-        with safe_open(str(p), framework="pt") as f:
-            return dict(f.metadata() or {})
-    except (SafetensorError, OSError, ValueError) as e:
-        raise CheckpointError(f"{p}: not a readable safetensors file ({e})") from None
+    save_net(path, net, meta)
 
 
 def check_metadata(meta: dict[str, str], model: BodyModel | str,

@@ -48,6 +48,11 @@ def save_checkpoint(path: str | Path, net: SmplRegressorNet, model: BodyModel,
         "window": str(net.cfg.window), "net": json.dumps(net.cfg.to_dict()),
         "training": json.dumps(training, sort_keys=True),
     }
+    save_net(path, net, meta)
+
+
+def save_net(path: str | Path, net: torch.nn.Module, meta: dict[str, str]) -> None:
+    """Write ``net``'s weights (float32) and string ``meta`` as a safetensors file."""
     tensors = {k: v.detach().to(torch.float32).contiguous() for k, v in net.state_dict().items()}
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(path), metadata=meta)
