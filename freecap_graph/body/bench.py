@@ -148,6 +148,16 @@ def procedural_cases(model, kinds: Sequence[str], seeds: Sequence[int], duration
     return cases
 
 
+def _person_points(scans, gt, p: int, frames) -> list[np.ndarray]:
+    """Per frame of ``frames``, the (N_f, 3) ray-cast points of true person index ``p``."""
+    out = []
+    for f in frames:
+        sl = slice(int(scans.offsets[f]), int(scans.offsets[f + 1]))
+        mine = gt.point_person_ids[sl] == gt.person_ids[p]
+        out.append(scans.points_w[sl][mine].astype(np.float64))
+    return out
+
+
 def sim_cases(model, seeds: Sequence[int], persons: int, frames: int, noise_sigma_mm: float,
               noise_corr: float, scene: str = "humanm3_like") -> list[Case]:
     """People of simulated sessions: GT joints + noise, ray-cast points as LiDAR input."""
@@ -167,11 +177,7 @@ def sim_cases(model, seeds: Sequence[int], persons: int, frames: int, noise_sigm
             if not err < 1e-6:
                 logger.warning("sim seed %d person %d: GT SMPL and GT joints differ by %.3g m",
                                seed, p, err)
-            pts = []
-            for f in range(scans.num_frames):
-                sl = slice(int(scans.offsets[f]), int(scans.offsets[f + 1]))
-                mine = gt.point_person_ids[sl] == gt.person_ids[p]
-                pts.append(scans.points_w[sl][mine].astype(np.float64))
+            pts = _person_points(scans, gt, p, range(scans.num_frames))
             joints = gt.joints_w[p]
             noisy = joints + _noise(rng, joints.shape, noise_sigma_mm / 1000, noise_corr)
             cases.append(Case(f"sim_s{seed}_p{p}", sm.theta, sm.beta, sm.trans, joints, noisy,
@@ -224,11 +230,7 @@ def graph_cases(model, seeds: Sequence[int], persons: int, frames: int, cameras:
             if run.stop - run.start < min_frames:
                 continue
             sm = gt.smpl[p]
-            pts = []
-            for f in range(run.start, run.stop):
-                sl = slice(int(scans.offsets[f]), int(scans.offsets[f + 1]))
-                mine = gt.point_person_ids[sl] == gt.person_ids[p]
-                pts.append(scans.points_w[sl][mine].astype(np.float64))
+            pts = _person_points(scans, gt, p, range(run.start, run.stop))
             cases.append(Case(f"graph_s{seed}_t{int(tid)}", sm.theta[run], sm.beta,
                               sm.trans[run], gt.joints_w[p, run], est[run], pts, pts,
                               s.lidar_rate_hz))
