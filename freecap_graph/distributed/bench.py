@@ -262,9 +262,21 @@ def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons:
                  f"peak {max(peak.values()):.0f} MB")
     if run_single:
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
-            job = pool.submit(_solve_measured, problem, params.graph)
-            single, wall, cpu1, base1, peak1 = job.result()
+        from concurrent.futures.process import BrokenProcessPool
+
+        t_start = time.perf_counter()
+        try:
+            with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+                job = pool.submit(_solve_measured, problem, params.graph)
+                single, wall, cpu1, base1, peak1 = job.result()
+        except (BrokenProcessPool, MemoryError) as e:
+            # e.g. the kernel's OOM killer ended the solve: record it, keep the chunked result
+            out["single"] = {"failed": f"{type(e).__name__}: {e}",
+                             "after_s": time.perf_counter() - t_start}
+            out["agreement"] = None
+            if progress:
+                progress(f"long {length_s:g} s: single solve failed ({out['single']['failed']})")
+            return out
         out["single"] = {"wall_s": wall, "cpu_s": cpu1, "peak_rss_mb": peak1,
                          "baseline_rss_mb": base1,
                          "iterations": single.stats["iterations"],
@@ -408,6 +420,8 @@ def run_bench_batch_cmd(args) -> int:
               f" MB), MPJPE PS {_f(c['mpjpe_ps_mm'])} mm")
         if s is None:
             print("  single   not run (--single-max-s)")
+        elif "failed" in s:
+            print(f"  single   failed after {_f(s['after_s'])} s: {s['failed']}")
         else:
             a = L["agreement"]
             print(f"  single   1 process: {_f(s['wall_s'])} s, peak {_f(s['peak_rss_mb'], 0)} MB "
