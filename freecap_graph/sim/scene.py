@@ -39,6 +39,10 @@ _BOUNDARY_GAIN_PER_S = 2.5  # heading error (rad) -> turn rate (rad/s) outside t
 _MAX_TURN_RATE_RAD_PER_S = np.deg2rad(150.0)
 _AREA_MARGIN_M = 1.0
 _BATCH = 64
+_LONG_SESSION_S = 120.0  # longer sessions place each walk in segments of _SEGMENT_S
+_SEGMENT_S = 10.0
+_SEGMENT_ATTEMPTS = 128  # candidates for a continuing segment before backing up one
+_MAX_BACKTRACKS = 50
 
 
 # --- random streams and processes -------------------------------------------------------
@@ -332,6 +336,10 @@ def build_scene(params: SceneParams, seed: int, model, motions: Sequence = ()) -
     # Place groups and walkers first: they need the most room.
     order = sorted(range(len(plans)), key=lambda k: (-len(plans[k].betas),
                                                      -_mean_speed(plans[k].motion, rate), k))
+    if duration > _LONG_SESSION_S:
+        # Long sessions: people who stay put go first, as fixed obstacles the walkers steer
+        # around (no walker's minutes-long path would leave a free spot for them).
+        order.sort(key=lambda k: _mean_speed(plans[k].motion, rate) > _STATIONARY_SPEED_M_PER_S)
     clutter = _place_clutter(params.clutter, pp, rng_stream(seed, "scene", "clutter"))
     placed_xy: list[np.ndarray] = []  # (T, 2) per placed person
     people: list[ScenePerson] = []
@@ -409,41 +417,86 @@ def _place(plan: _Plan, model, times: np.ndarray, pp: PeopleParams,
     steer_around = np.concatenate([placed, np.broadcast_to(fixed, (len(times),) + fixed.shape)],
                                   axis=1)
     c, half = np.asarray(pp.area_center_m), np.asarray(pp.area_size_m) / 2.0
-    tries = 0
-    while tries < pp.placement_attempts:
-        k = min(_BATCH, pp.placement_attempts - tries)
-        tries += k
-        p0 = c + rng.uniform(-1.0, 1.0, (k, 2)) * np.maximum(half - _AREA_MARGIN_M, 0.1)
-        psi0 = rng.uniform(-np.pi, np.pi, k)
+    stride = max(1, round(pp.motion_rate_hz / 10.0))  # steer on a ~10 Hz grid
+
+    def candidates(p0, psi0, steps_xy, around):
+        """(psi (n, k), members_xy (n, k, M, 2)) of k walkers from p0/psi0 over n-1 steps."""
+        k, n_t = len(p0), len(steps_xy) + 1
         if moving:
             wander = pp.turn_rate_sigma_deg_per_s * np.pi / 180.0 * ar1(
-                rng, len(times), (k,), dt, pp.turn_rate_corr_time_s)
-            # Steer on a ~10 Hz grid (the controller is slow), then turn every step.
-            stride = max(1, round(pp.motion_rate_hz / 10.0))
-            n_c = (len(step_xy) + stride - 1) // stride
-            coarse = np.add.reduceat(step_xy, np.arange(0, len(step_xy), stride), axis=0)
+                rng, n_t, (k,), dt, pp.turn_rate_corr_time_s)
+            # Steer on the coarse grid (the controller is slow), then turn every step.
+            n_c = (len(steps_xy) + stride - 1) // stride
+            coarse = np.add.reduceat(steps_xy, np.arange(0, len(steps_xy), stride), axis=0)
             _, psi_c = _steer(p0, psi0, coarse, wander[::stride][:n_c + 1], dt * stride,
-                              steer_around[::stride], c, half)
+                              around[::stride], c, half)
             t_c = np.arange(len(psi_c)) * stride
-            psi = np.stack([np.interp(np.arange(len(times)), t_c, psi_c[:, i])
-                            for i in range(k)], axis=1)
-            cs, sn = np.cos(psi[:-1]), np.sin(psi[:-1])  # (T-1, k)
-            steps = np.stack([cs * step_xy[:, :1] - sn * step_xy[:, 1:],
-                              sn * step_xy[:, :1] + cs * step_xy[:, 1:]], axis=-1)
+            psi = np.stack([np.interp(np.arange(n_t), t_c, psi_c[:, i]) for i in range(k)],
+                           axis=1)
+            cs, sn = np.cos(psi[:-1]), np.sin(psi[:-1])  # (n-1, k)
+            steps = np.stack([cs * steps_xy[:, :1] - sn * steps_xy[:, 1:],
+                              sn * steps_xy[:, :1] + cs * steps_xy[:, 1:]], axis=-1)
             centre_xy = p0[None] + np.concatenate([np.zeros((1, k, 2)),
                                                    np.cumsum(steps, axis=0)])
         else:
-            psi = np.repeat(psi0[None], len(times), 0)
+            psi = np.repeat(psi0[None], n_t, 0)
             rot = rot_z(psi0)[:, :2, :2]  # (k, 2, 2)
-            rel = np.concatenate([np.zeros((1, 2)), np.cumsum(step_xy, 0)])  # (T, 2)
+            rel = np.concatenate([np.zeros((1, 2)), np.cumsum(steps_xy, 0)])  # (n, 2)
             centre_xy = p0[None] + np.einsum("kab,tb->tka", rot, rel)
-        rot_t = rot_z(psi)[..., :2, :2]  # (T, k, 2, 2)
-        members_xy = centre_xy[:, :, None] + np.einsum("tkab,mb->tkma", rot_t, offsets)
-        ok = _valid(members_xy, placed, statics, pp, c, half)
-        if np.any(ok):
-            i = int(np.flatnonzero(ok)[0])
-            return [_world_motion(theta_c, trans_c, rest[m], psi[:, i], members_xy[:, i, m],
-                                  model, betas[m]) for m in range(n)]
+        rot_t = rot_z(psi)[..., :2, :2]  # (n, k, 2, 2)
+        return psi, centre_xy[:, :, None] + np.einsum("tkab,mb->tkma", rot_t, offsets)
+
+    def search(lo, hi, start, attempts):
+        """A valid (psi (n,), members_xy (n, M, 2)) over times lo..hi, or None.
+        ``start``: (p0 (2,), psi0) to continue from, or None for a random start."""
+        tries = 0
+        while tries < attempts:
+            k = min(_BATCH, attempts - tries)
+            tries += k
+            if start is None:
+                p0 = c + rng.uniform(-1.0, 1.0, (k, 2)) * np.maximum(half - _AREA_MARGIN_M, 0.1)
+                psi0 = rng.uniform(-np.pi, np.pi, k)
+            else:
+                p0, psi0 = np.tile(start[0], (k, 1)), np.full(k, start[1])
+            psi, members_xy = candidates(p0, psi0, step_xy[lo:hi], steer_around[lo:hi + 1])
+            ok = _valid(members_xy, placed[lo:hi + 1], statics, pp, c, half)
+            if np.any(ok):
+                i = int(np.flatnonzero(ok)[0])
+                return psi[:, i], members_xy[:, i]
+        return None
+
+    seg = round(_SEGMENT_S / dt)
+    if len(times) * dt <= _LONG_SESSION_S or not moving:
+        found = search(0, len(times) - 1, None, pp.placement_attempts)
+    else:
+        # Long sessions: no whole path avoids everyone for minutes, so the walk is placed in
+        # segments, each continuing from the end of the one before (random start, heading
+        # and turns re-drawn per segment until that segment keeps every separation).
+        # A segment with no valid continuation (a walker cornered at speed) sends the search
+        # back one segment, at most ``_MAX_BACKTRACKS`` times per walk.
+        bounds = [(lo, min(lo + seg, len(times) - 1)) for lo in range(0, len(times) - 1, seg)]
+        parts: list[tuple[np.ndarray, np.ndarray]] = []
+        backtracks, found = 0, None
+        while len(parts) < len(bounds):
+            lo, hi = bounds[len(parts)]
+            start = None
+            if parts:
+                start = (parts[-1][1][-1].mean(axis=0), float(parts[-1][0][-1]))  # row centre
+            got = search(lo, hi, start, _SEGMENT_ATTEMPTS if parts else pp.placement_attempts)
+            if got is not None:
+                parts.append(got)
+            elif parts and backtracks < _MAX_BACKTRACKS:
+                backtracks += 1
+                parts.pop()
+            else:
+                break
+        if len(parts) == len(bounds):
+            found = (np.concatenate([parts[0][0]] + [p[0][1:] for p in parts[1:]]),
+                     np.concatenate([parts[0][1]] + [p[1][1:] for p in parts[1:]]))
+    if found is not None:
+        psi_i, mem_i = found
+        return [_world_motion(theta_c, trans_c, rest[m], psi_i, mem_i[:, m], model, betas[m])
+                for m in range(n)]
     raise PlacementError(source, "people.count",
                          f"could not place person/group {plan.name!r} without "
                          f"collisions after {pp.placement_attempts} tries; enlarge "

@@ -132,6 +132,23 @@ def test_people_keep_apart_and_groups_move_in_step(body_model):
     assert max(speeds) > 0.8  # someone walks or runs
 
 
+def test_long_session_places_walks_in_continuous_segments(body_model):
+    # 150 s: longer than a whole-path placement can manage for crowds (a 10-minute,
+    # 10-person session used to fail); walks are placed in 10 s segments end to end
+    params = load_scene_params("humanm3_like").with_overrides(persons=6, frames=1500)
+    scene = build_scene(params, 2, body_model)
+    assert len(scene.people) == 6
+    assert min_separation_m(scene) >= params.people.min_separation_m
+    half = np.asarray(params.people.area_size_m) / 2 + 1.0
+    for p in scene.people:
+        xy = p.pelvis_w[:, :2]
+        assert np.all(np.abs(xy - params.people.area_center_m) <= half)
+        # no jumps at segment joins: under 15 m/s between 30 Hz frames
+        assert np.linalg.norm(np.diff(xy, axis=0), axis=1).max() < 0.5
+    moved = [np.linalg.norm(np.diff(p.pelvis_w[:, :2], axis=0), axis=1).sum() for p in scene.people]
+    assert max(moved) > 100.0  # someone walked for the whole session
+
+
 def test_too_many_people_for_the_area_is_a_clear_error(body_model):
     params = load_scene_params("tiny")
     params = replace(params, people=replace(params.people, count=12, area_size_m=(2.0, 2.0),
