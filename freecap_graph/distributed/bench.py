@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from freecap_graph.distributed.chunked import DEFAULT_CHUNKS, ChunkParams
+from freecap_graph.graph.chunked import DEFAULT_CHUNKS, ChunkParams
 
 log = logging.getLogger(__name__)
 
@@ -213,7 +213,7 @@ def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from freecap_graph.distributed.chunked import plan_chunks, solve_chunked
+    from freecap_graph.graph.chunked import plan_chunks, solve_chunked
     from freecap_graph.distributed.cluster import batch_client, client_map
     from freecap_graph.pipeline.config import load_pipeline_params
     from freecap_graph.pipeline.stages import make_problem, run_matching

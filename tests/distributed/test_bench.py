@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from freecap_graph.distributed.bench import run_batch_benchmark
-from freecap_graph.distributed.chunked import ChunkParams
+from freecap_graph.graph.chunked import ChunkParams
 
 
 @pytest.mark.slow

@@ -29,7 +29,7 @@ def test_only_the_distributed_package_imports_dask():
     offenders = []
     for path in ROOT.rglob("*.py"):
         rel = path.relative_to(ROOT)
-        inside = rel.parts[0] == "distributed" and rel.name != "chunked.py"
+        inside = rel.parts[0] == "distributed"
         if not inside and _imported_roots(path) & set(DASK):
             offenders.append(str(rel))
     assert offenders == []
@@ -38,7 +38,7 @@ def test_only_the_distributed_package_imports_dask():
 
 def test_importing_the_pipeline_loads_no_dask():
     mods = ["freecap_graph.pipeline.stages", "freecap_graph.graph.offline",
-            "freecap_graph.distributed.chunked", "freecap_graph.distributed.batch",
+            "freecap_graph.graph.chunked", "freecap_graph.distributed.batch",
             "freecap_graph.cli.cmd_batch"]
     code = ("import importlib, sys\n"
             f"for m in {mods!r}:\n"

@@ -17,7 +17,7 @@ import itertools
 import numpy as np
 import pytest
 
-from freecap_graph.distributed.chunked import (
+from freecap_graph.graph.chunked import (
     Chunk,
     ChunkParams,
     chunk_weights,
