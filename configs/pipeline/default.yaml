@@ -11,3 +11,6 @@ online:
   workers: 2                 # processes for the isam2 person backend
 smpl: ../smpl/default.yaml
 run_smpl: true               # fit SMPL (theta, beta, trans) to each person's refined joints
+chunking:                    # offline: longer sessions are solved as overlapping chunks
+  chunk_s: 60.0              # and stitched, so memory stays flat; "chunking: false" = one solve
+  overlap_s: 10.0

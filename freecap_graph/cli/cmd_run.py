@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from contextlib import contextmanager
 
 
 def register(sub) -> None:
@@ -19,7 +20,29 @@ def register(sub) -> None:
     p.add_argument("--frontend", choices=("standin", "learned"), default="standin",
                    help="learned: LiDAR people tracked in the raw scans and posed by the "
                         "learned LiDAR network (the session's lidar_people are ignored)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="offline: solve the chunks of a long session (see 'chunking' in the "
+                        "pipeline config) on a local Dask cluster of this many processes")
+    p.add_argument("--scheduler", default=None,
+                   help="offline: solve the chunks on this Dask scheduler (tcp://HOST:PORT)")
     p.set_defaults(func=run)
+
+
+@contextmanager
+def _chunk_map(args):
+    """``map`` for the chunks of a long offline session: in this process, or on Dask."""
+    if args.workers < 1:
+        from freecap_graph.io.errors import InputError
+        raise InputError("--workers", str(args.workers), "must be at least 1")
+    if args.mode != "offline" or (args.workers == 1 and not args.scheduler):
+        yield map
+        return
+    from freecap_graph.distributed.cluster import batch_client, client_map, quiet_dask_logs
+
+    if logging.getLogger().level > logging.DEBUG:
+        quiet_dask_logs()
+    with batch_client(args.scheduler, args.workers if not args.scheduler else None) as client:
+        yield client_map(client)
 
 
 def run(args) -> int:
@@ -46,8 +69,10 @@ def run(args) -> int:
         raise InputError(args.session, "ground_truth", "--oracle needs a session with ground truth")
     quiet = logging.getLogger().level > logging.INFO
     bar = tqdm(desc=f"{args.mode} graph", unit="step", disable=quiet)
-    result = run_pipeline(session, args.mode, params, progress=lambda stage, n: bar.update(n),
-                          oracle=args.oracle)
+    with _chunk_map(args) as map_fn:
+        result = run_pipeline(session, args.mode, params,
+                              progress=lambda stage, n: bar.update(n), oracle=args.oracle,
+                              map_fn=map_fn)
     bar.close()
     report = None
     if session.ground_truth is not None:

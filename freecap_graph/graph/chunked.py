@@ -50,8 +50,8 @@ class ChunkParams:
             than half of ``chunk_s`` so that no state lies in three chunks.
     """
 
-    chunk_s: float = 30.0
-    overlap_s: float = 5.0
+    chunk_s: float = 60.0
+    overlap_s: float = 10.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.chunk_s) and self.chunk_s > 0):

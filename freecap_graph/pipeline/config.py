@@ -7,6 +7,7 @@ from pathlib import Path
 import yaml
 
 from freecap_graph.config import CONFIG_DIR, load_params
+from freecap_graph.graph.chunked import ChunkParams
 from freecap_graph.graph.params import GraphParams
 from freecap_graph.io.errors import InputError
 from freecap_graph.pipeline.stages import PipelineParams
@@ -39,9 +40,10 @@ def load_pipeline_params(path: str | Path | None = None) -> PipelineParams:
         raise InputError(path, "yaml", f"not valid YAML ({str(e).splitlines()[0]})") from None
     if not isinstance(data, dict):
         raise InputError(path, "<root>", "top level must be a mapping")
-    unknown = sorted(set(data) - {"graph", "online", "pcm", "smpl", "run_smpl"})
+    known = ("graph", "online", "pcm", "smpl", "run_smpl", "chunking")
+    unknown = sorted(set(data) - set(known))
     if unknown:
-        raise InputError(path, unknown[0], "unknown section (known: graph, online, pcm, smpl, run_smpl)")
+        raise InputError(path, unknown[0], f"unknown section (known: {', '.join(known)})")
     from freecap_graph.body.solver import SmplSolverParams
     from freecap_graph.matching.params import PcmParams
 
@@ -50,7 +52,18 @@ def load_pipeline_params(path: str | Path | None = None) -> PipelineParams:
         raise InputError(path, "run_smpl", f"expected true/false, got {run_smpl!r}")
 
     base = path.parent
-    return PipelineParams(graph=_section(GraphParams, data.get("graph"), base, "graph", path),
+    chunking = data.get("chunking", {})
+    if chunking is False:
+        chunking = None  # always one solve
+    else:
+        try:
+            chunking = _section(ChunkParams, chunking, base, "chunking", path)
+        except InputError:
+            raise
+        except ValueError as e:  # ChunkParams' own range checks
+            raise InputError(path, "chunking", str(e)) from None
+    return PipelineParams(chunking=chunking,
+                          graph=_section(GraphParams, data.get("graph"), base, "graph", path),
                           online=_section(OnlineParams, data.get("online"), base, "online", path),
                           pcm=_section(PcmParams, data.get("pcm"), base, "pcm", path),
                           smpl=_section(SmplSolverParams, data.get("smpl"), base, "smpl", path),

@@ -16,10 +16,12 @@ from typing import Literal
 import numpy as np
 
 from freecap_graph.core.types import Association, CameraTrajectory, JointEstimates, Session
+from freecap_graph.graph.chunked import ChunkParams, MapFn, plan_chunks, solve_chunked
 from freecap_graph.graph.offline import GraphSolution, solve_offline
 from freecap_graph.graph.params import CameraPrior, GraphParams
 from freecap_graph.graph.problem import GraphProblem, build_problem
 from freecap_graph.graph.timing import interpolate_poses
+from freecap_graph.io.errors import InputError
 from freecap_graph.smoothing.online import OnlineParams, frames_from_problem, run_online
 
 log = logging.getLogger(__name__)
@@ -38,6 +40,9 @@ class PipelineParams:
     run_smpl: bool = True
     body_model: str = "anny24"
     uncertainty: bool = False  # offline per-joint marginal sigmas (graph/uncertainty.py; slow)
+    # offline: sessions longer than chunking.chunk_s are solved as overlapping chunks and
+    # stitched (graph/chunked.py), so memory stays flat in session length; None: one solve
+    chunking: ChunkParams | None = field(default_factory=ChunkParams)
 
 
 @dataclass(frozen=True)
@@ -176,14 +181,42 @@ def _trajectories(session: Session, problem, camera_ids, wTc_states, valid_state
     return at_cam, at_states
 
 
+def _ticking(map_fn: MapFn, progress: Callable[[int], None] | None) -> MapFn:
+    """``map_fn`` that calls ``progress(1)`` as each result arrives."""
+    if progress is None:
+        return map_fn
+
+    def run(fn, items):
+        for r in map_fn(fn, items):
+            progress(1)
+            yield r
+
+    return run
+
+
 def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineParams,
-          offs: dict[str, float], progress: Callable[[int], None] | None = None
+          offs: dict[str, float], progress: Callable[[int], None] | None = None,
+          map_fn: MapFn = map
           ) -> tuple[JointEstimates, JointEstimates | None, dict, dict, np.ndarray | None, dict]:
-    """Run the graph in ``mode`` on an assembled problem."""
+    """Run the graph in ``mode`` on an assembled problem. ``map_fn`` solves the chunks of a
+    long offline session (``map``: one after another in this process; an executor's
+    ``map`` in parallel)."""
     cids = tuple(c.camera_id for c in problem.cameras)
     if mode == "offline":
-        sol: GraphSolution = solve_offline(problem, params.graph,
-                                           progress=(lambda it, e: progress(1)) if progress else None)
+        chunks = plan_chunks(problem.timestamps_s, params.chunking) if params.chunking else ()
+        if len(chunks) > 1:
+            if params.uncertainty:
+                raise InputError("--uncertainty", f"{problem.timestamps_s[-1] - problem.timestamps_s[0]:.0f} s session",
+                                 f"marginals need one solve, and sessions longer than "
+                                 f"{params.chunking.chunk_s:g} s are chunked: set 'chunking: "
+                                 f"false' in the pipeline config to solve it whole")
+            log.info("offline: %d chunks of at most %g s (overlap %g s)", len(chunks),
+                     params.chunking.chunk_s, params.chunking.overlap_s)
+            sol = solve_chunked(problem, params.graph, params.chunking,
+                                map_fn=_ticking(map_fn, progress))
+        else:
+            sol: GraphSolution = solve_offline(
+                problem, params.graph, progress=(lambda it, e: progress(1)) if progress else None)
         joints = JointEstimates(problem.timestamps_s, problem.track_ids, sol.joints_w)
         at_cam, at_states = _trajectories(session, problem, cids, sol.camera_wTc, sol.camera_valid, offs)
         stats = dict(sol.stats)
@@ -205,8 +238,9 @@ def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineP
 
 def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParams = PipelineParams(),
                  progress: Callable[[str, int], None] | None = None,
-                 oracle: bool = False) -> PipelineResult:
-    """The whole backend on one session. ``oracle`` replaces PCM by ground truth."""
+                 oracle: bool = False, map_fn: MapFn = map) -> PipelineResult:
+    """The whole backend on one session. ``oracle`` replaces PCM by ground truth;
+    ``map_fn`` runs the chunks of a long offline session (see ``solve``)."""
     timings = {}
     t0 = time.perf_counter()
     if mode == "online" and not oracle:
@@ -242,7 +276,8 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
     problem = make_problem(session, assoc, traj, offs, gparams)
     p = dataclasses.replace(params, graph=gparams)
     joints, newest, at_cam, at_states, lat, stats = solve(
-        session, problem, mode, p, offs, (lambda n: progress("graph", n)) if progress else None)
+        session, problem, mode, p, offs, (lambda n: progress("graph", n)) if progress else None,
+        map_fn)
     timings["graph_s"] = time.perf_counter() - t1
     unc = stats.pop("joint_sigma_m", None)
     smpl = None

@@ -116,6 +116,54 @@ def test_uncertainty_output(tiny_session, tmp_path):
     assert "joint_sigma_m" in z.files
 
 
+def _joints(out, session):
+    return np.stack([np.load(out / f"people/track_{int(t)}/joints.npz")["joints_w"]
+                     for t in session.lidar_people.track_ids])
+
+
+def test_long_session_is_solved_in_chunks_in_process_or_on_dask(tiny_session, tmp_path):
+    # a 2 s session with 1 s chunks stands in for a long one: the same code path
+    d, session = tiny_session
+    cfg = tmp_path / "chunks.yaml"
+    cfg.write_text("run_smpl: false\nchunking: {chunk_s: 1.0, overlap_s: 0.4}\n")
+    outs = {}
+    for workers in ("1", "2"):
+        out = tmp_path / f"w{workers}"
+        r = _cli("run", str(d), "--config", str(cfg), "--workers", workers, "--out", str(out))
+        assert r.returncode == 0, r.stderr
+        stats = json.loads((out / "report.json").read_text())["graph_stats"]
+        assert stats["chunks"] == 3 and len(stats["per_chunk"]) == 3  # 20 states, 10 a chunk
+        outs[workers] = _joints(out, session)
+    assert np.isfinite(outs["1"]).any()
+    np.testing.assert_allclose(outs["2"], outs["1"], atol=1e-9, equal_nan=True)
+    # the default config solves this short session whole
+    whole = tmp_path / "whole"
+    assert _cli("run", str(d), "--out", str(whole)).returncode == 0
+    assert "chunks" not in json.loads((whole / "report.json").read_text())["graph_stats"]
+    # marginals need one solve: a chunked session with --uncertainty is a clear error
+    r = _cli("run", str(d), "--config", str(cfg), "--uncertainty", "--out", str(tmp_path / "u"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "chunking" in r.stderr
+
+
+@pytest.mark.parametrize("text, field", [("chunking: {chunk_s: 1.0, overlap_s: 0.6}\n", "chunking"),
+                                         ("chunking: {chunk_m: 1.0}\n", "chunk_m")])
+def test_bad_chunking_config(tiny_session, tmp_path, text, field):
+    d, _ = tiny_session
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(text)
+    r = _cli("run", str(d), "--config", str(cfg), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and field in r.stderr, r.stderr
+
+
+def test_chunking_false_is_one_solve(tmp_path):
+    from freecap_graph.pipeline.config import load_pipeline_params
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("chunking: false\n")
+    assert load_pipeline_params(cfg).chunking is None
+    assert load_pipeline_params(None).chunking.chunk_s == 60.0
+
+
 def test_learned_frontend_runs_from_raw_scans(tiny_session, tmp_path):
     d, session = tiny_session
     out = tmp_path / "learned"
