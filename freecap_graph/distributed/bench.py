@@ -24,6 +24,7 @@ Two measurements:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import tempfile
@@ -224,6 +225,10 @@ def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons:
     scene_params = load_scene_params(scene)
     frames = round(length_s * scene_params.lidar.rate_hz)
     scene_params = scene_params.with_overrides(persons=persons, cameras=cameras, frames=frames)
+    # the offline graph reads the LiDAR front-end's people, not raw points: keeping every
+    # sweep's points would need ~7 GB for a 10-minute session
+    scene_params = dataclasses.replace(scene_params, lidar=dataclasses.replace(
+        scene_params.lidar, save_points="none"))
     t0 = time.perf_counter()
     session = simulate(scene_params, seed)
     sim_s = time.perf_counter() - t0

@@ -172,7 +172,7 @@ class _SweepOut:
 
 
 def _run_lidar(params: SceneParams, scene: Scene, model, poser: Poser, lidar_times: np.ndarray,
-               seed: int, progress: Progress | None) -> tuple[list[_SweepOut], LidarTruth]:
+               seed: int, progress: Progress | None) -> tuple[list[_SweepOut | None], LidarTruth]:
     lp = params.lidar
     geom = LidarGeometry.from_params(lp)
     faces = np.asarray(model.faces, np.int64)
@@ -189,7 +189,7 @@ def _run_lidar(params: SceneParams, scene: Scene, model, poser: Poser, lidar_tim
     rng_m = np.array([np.linalg.norm(person.pelvis_at(lidar_times)[:, :2], axis=1)
                       for person in scene.people]).reshape(P, F)
     ground_keep = {"persons": "thin", "all": "all", "none": "none"}[lp.save_points]
-    sweeps: list[_SweepOut] = []
+    sweeps: list[_SweepOut | None] = []
     for c0 in range(0, F, _CHUNK_FRAMES):
         sl = slice(c0, min(F, c0 + _CHUNK_FRAMES))
         verts = []
@@ -212,7 +212,8 @@ def _run_lidar(params: SceneParams, scene: Scene, model, poser: Poser, lidar_tim
                 c_pts[:, f] = np.bincount(-2 - sw.owner[sw.owner <= -2], minlength=K)[:K]
             pts = add_range_noise(geom, sw, lp.range_noise_sigma_m,
                                   rng_stream(seed, "lidar_noise", f))
-            sweeps.append(_SweepOut(pts, sw.owner))
+            # no raw scans saved: keep no points (a 10-minute sweep list is ~7 GB)
+            sweeps.append(_SweepOut(pts, sw.owner) if lp.save_points != "none" else None)
             if progress is not None:
                 progress("lidar", f + 1, F)
     truth = LidarTruth(joints, theta, trans, n_pts, occ, rng_m, c_pts,
