@@ -2,11 +2,12 @@
 
 - ``standin``: the session's own ``lidar_people`` (a simulator's stand-in, or a user's
   LiDAR network outputs written into the session).
-- ``learned``: raw mode on the LiDAR side. The session's raw scans go through the LiDAR
-  people front-end (ground removal, clustering, Kalman tracking: ``frontend.lidar``), then
-  the learned LiDAR pose network (``learned/lidar_pose``) on every track; the session's
-  ``lidar_people`` are discarded. The camera side keeps the session's 2D keypoints and body
-  pose (imported detections; the learned camera lifter is not built yet).
+- ``learned``: raw mode. The session's raw scans go through the LiDAR people front-end
+  (ground removal, clustering, Kalman tracking: ``frontend.lidar``), then the learned LiDAR
+  pose network (``learned/lidar_pose``) on every track; the session's ``lidar_people`` are
+  discarded. On the camera side the session's 2D keypoint tracks (imported detections or
+  ``freecap detect2d``) are kept and their body pose is replaced by the learned lifter's
+  (``learned/lifter``), so no stand-in or imported body pose is used.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ def track_person_by_points(labels: np.ndarray, point_person_ids: np.ndarray,
 
 
 def apply_frontend(session: Session, frontend: Frontend = "standin", *,
-                   checkpoint: str | None = None) -> Session:
+                   checkpoint: str | None = None, lifter_checkpoint: str | None = None
+                   ) -> Session:
     """``session`` with the LiDAR observations of ``frontend`` (module docs).
 
     Ground truth that refers to LiDAR tracks (``lidar_track_person``) is re-derived from
@@ -72,5 +74,12 @@ def apply_frontend(session: Session, frontend: Frontend = "standin", *,
             log.warning("no per-point ground truth: learned tracks cannot be scored")
             ltp = np.full(len(people.track_ids), -1, np.int64)
         gt = dataclasses.replace(gt, lidar_track_person=ltp)
+    from freecap_graph.frontend.camera_lifter import lift_camera_people
+
+    cams = tuple(dataclasses.replace(c, people=lift_camera_people(c.people,
+                                                                  checkpoint=lifter_checkpoint))
+                 for c in session.cameras)
+    log.info("learned camera lifter: body pose of %d tracks in %d cameras",
+             sum(len(c.people.track_ids) for c in cams), len(cams))
     return dataclasses.replace(session, lidar_people=people, scans=tracked.scans,
-                               ground_truth=gt)
+                               ground_truth=gt, cameras=cams)

@@ -231,6 +231,12 @@ def lidar_keypoints(rng: np.random.Generator, kp: LidarKeypointParams, joints_w:
 def lidar_frontend(fp: FrontendParams, truth: LidarTruth, times_s: np.ndarray, seed: int
                    ) -> LidarFrontendResult:
     """Tracks, keypoints and body poses of the LiDAR front-end stand-in."""
+    return lidar_track_set(fp, truth, times_s, seed).assemble()
+
+
+def lidar_track_set(fp: FrontendParams, truth: LidarTruth, times_s: np.ndarray, seed: int
+                    ) -> LidarTrackSet:
+    """The LiDAR stand-in's tracks, to be laid out over any frame window."""
     P, F = truth.num_points.shape
     dt = float(np.median(np.diff(times_s))) if F > 1 else 0.1
     det = fp.lidar_detection
@@ -268,30 +274,64 @@ def lidar_frontend(fp: FrontendParams, truth: LidarTruth, times_s: np.ndarray, s
                 claimed[k, frames] = True
                 entries.append((int(frames[0]), k, frames, True))
     entries.sort(key=lambda x: (x[0], x[3], x[1]))
-    M = len(entries)
-    kp = np.full((M, F, 24, 3), np.nan)
-    conf = np.zeros((M, F, 24))
-    bp = np.full((M, F, 23, 3), np.nan)
-    npts = np.zeros((M, F), np.int64)
-    track_person = np.full(M, -1, np.int64)
-    person_track = np.full((P, F), -1, np.int64)
-    clutter_track = np.full((K, F), -1, np.int64)
-    for tid, (_, who, frames, false) in enumerate(entries):
-        if false:
-            k_pts, k_conf, k_bp = _false_lidar_track(rng_stream(seed, "lidar_false", tid), fp,
-                                                     truth, who, frames, dt)
-            kp[tid, frames], conf[tid, frames], bp[tid, frames] = k_pts, k_conf, k_bp
-            npts[tid, frames] = truth.clutter_points[who, frames]
-            clutter_track[who, frames] = tid
-        else:
-            kp[tid, frames], conf[tid, frames] = kp_all[who, frames], conf_all[who, frames]
-            bp[tid, frames] = bp_all[who, frames]
-            npts[tid, frames] = truth.num_points[who, frames]
-            track_person[tid] = who
-            person_track[who, frames] = tid
-    people = LidarPeople(np.asarray(times_s, float), np.arange(M, dtype=np.int64), kp, conf,
-                         bp, npts)
-    return LidarFrontendResult(people, track_person, person_track, clutter_track)
+    return LidarTrackSet(fp, truth, np.asarray(times_s, float), seed, dt, kp_all, conf_all,
+                         bp_all, tuple(entries))
+
+
+@dataclass(frozen=True, eq=False)
+class LidarTrackSet:
+    """Every LiDAR stand-in track of a session, before it is laid out as dense (track,
+    frame) arrays: per-person outputs over all frames plus the track list (entries of
+    (first frame, person or clutter object, frames, is_false), in track id order)."""
+
+    fp: FrontendParams
+    truth: LidarTruth
+    times_s: np.ndarray
+    seed: int
+    dt: float
+    kp_all: np.ndarray
+    conf_all: np.ndarray
+    bp_all: np.ndarray
+    entries: tuple
+
+    def assemble(self, f0: int = 0, f1: int | None = None) -> LidarFrontendResult:
+        """Dense output over frames f0..f1-1 holding only the tracks seen there (with
+        their global ids). The whole range gives track ids 0..M-1."""
+        truth, seed, fp, dt = self.truth, self.seed, self.fp, self.dt
+        P, F_all = truth.num_points.shape
+        f1 = F_all if f1 is None else f1
+        F = f1 - f0
+        K = truth.clutter_points.shape[0]
+        rows = [(tid, e) for tid, e in enumerate(self.entries)
+                if np.any((e[2] >= f0) & (e[2] < f1))]
+        M = len(rows)
+        kp = np.full((M, F, 24, 3), np.nan)
+        conf = np.zeros((M, F, 24))
+        bp = np.full((M, F, 23, 3), np.nan)
+        npts = np.zeros((M, F), np.int64)
+        track_person = np.full(M, -1, np.int64)
+        person_track = np.full((P, F), -1, np.int64)
+        clutter_track = np.full((K, F), -1, np.int64)
+        for r, (tid, (_, who, frames, false)) in enumerate(rows):
+            inside = (frames >= f0) & (frames < f1)
+            fw, loc = frames[inside], frames[inside] - f0
+            if false:
+                k_pts, k_conf, k_bp = _false_lidar_track(rng_stream(seed, "lidar_false", tid),
+                                                         fp, truth, who, frames, dt)
+                kp[r, loc], conf[r, loc], bp[r, loc] = (k_pts[inside], k_conf[inside],
+                                                        k_bp[inside])
+                npts[r, loc] = truth.clutter_points[who, fw]
+                clutter_track[who, loc] = tid
+            else:
+                kp[r, loc], conf[r, loc] = self.kp_all[who, fw], self.conf_all[who, fw]
+                bp[r, loc] = self.bp_all[who, fw]
+                npts[r, loc] = truth.num_points[who, fw]
+                track_person[r] = who
+                person_track[who, loc] = tid
+        people = LidarPeople(self.times_s[f0:f1].copy(),
+                             np.array([tid for tid, _ in rows], dtype=np.int64), kp, conf,
+                             bp, npts)
+        return LidarFrontendResult(people, track_person, person_track, clutter_track)
 
 
 def _false_lidar_track(rng, fp: FrontendParams, truth: LidarTruth, k: int, frames: np.ndarray,
@@ -398,6 +438,12 @@ def camera_frontend(fp: FrontendParams, cam: SimCamera, truth: CameraTruth, seed
     Returns:
         people, track_person (M,) true person per track (-1 false).
     """
+    return camera_track_set(fp, cam, truth, seed).assemble()
+
+
+def camera_track_set(fp: FrontendParams, cam: SimCamera, truth: CameraTruth, seed: int
+                     ) -> CameraTrackSet:
+    """One camera stand-in's tracks, to be laid out over any frame window."""
     v = truth.view
     P, F = v.height_px.shape
     dt = 1.0 / cam.rate_hz
@@ -439,22 +485,47 @@ def camera_frontend(fp: FrontendParams, cam: SimCamera, truth: CameraTruth, seed
             if ghost is not None:
                 entries.append((int(ghost[0][0]), -1, ghost[0], ghost))
     entries.sort(key=lambda x: (x[0], x[1] < 0, x[1]))
-    M = len(entries)
-    kp = np.full((M, F, 17, 3), np.nan)
-    kp[..., 2] = 0.0
-    bp = np.full((M, F, 23, 3), np.nan)
-    track_person = np.full(M, -1, np.int64)
-    for tid, (_, p, frames, ghost) in enumerate(entries):
-        if ghost is None:
-            kp[tid, frames], bp[tid, frames] = kp_all[p, frames], bp_all[p, frames]
-            track_person[tid] = p
-        else:
-            kp[tid, frames], bp[tid, frames] = ghost[1], ghost[2]
-    # A track must show at least one keypoint in each of its frames; drop empty frames.
-    empty = ~np.any(kp[..., 2] > 0, axis=-1)
-    bp[empty] = np.nan
-    people = CameraPeople(cam.timestamps_s.copy(), np.arange(M, dtype=np.int64), kp, "coco17", bp)
-    return people, track_person
+    return CameraTrackSet(cam.timestamps_s.copy(), kp_all, bp_all, tuple(entries))
+
+
+@dataclass(frozen=True, eq=False)
+class CameraTrackSet:
+    """Every camera stand-in track of one camera before the dense (track, frame) layout:
+    per-person outputs over all frames plus the track list (entries of (first frame,
+    person or -1, frames, ghost data or None), in track id order)."""
+
+    timestamps_s: np.ndarray
+    kp_all: np.ndarray
+    bp_all: np.ndarray
+    entries: tuple
+
+    def assemble(self, f0: int = 0, f1: int | None = None) -> tuple[CameraPeople, np.ndarray]:
+        """(people over frames f0..f1-1 with the tracks seen there and their global ids,
+        track_person of those tracks). The whole range gives track ids 0..M-1."""
+        f1 = len(self.timestamps_s) if f1 is None else f1
+        F = f1 - f0
+        rows = [(tid, e) for tid, e in enumerate(self.entries)
+                if np.any((e[2] >= f0) & (e[2] < f1))]
+        M = len(rows)
+        kp = np.full((M, F, 17, 3), np.nan)
+        kp[..., 2] = 0.0
+        bp = np.full((M, F, 23, 3), np.nan)
+        track_person = np.full(M, -1, np.int64)
+        for r, (_, (_, p, frames, ghost)) in enumerate(rows):
+            inside = (frames >= f0) & (frames < f1)
+            fw, loc = frames[inside], frames[inside] - f0
+            if ghost is None:
+                kp[r, loc], bp[r, loc] = self.kp_all[p, fw], self.bp_all[p, fw]
+                track_person[r] = p
+            else:
+                kp[r, loc], bp[r, loc] = ghost[1][inside], ghost[2][inside]
+        # A track must show at least one keypoint in each of its frames; drop empty frames.
+        empty = ~np.any(kp[..., 2] > 0, axis=-1)
+        bp[empty] = np.nan
+        people = CameraPeople(self.timestamps_s[f0:f1].copy(),
+                              np.array([tid for tid, _ in rows], dtype=np.int64), kp, "coco17",
+                              bp)
+        return people, track_person
 
 
 def _miss_runs(rng: np.random.Generator, detectable: np.ndarray, hidden_frac: np.ndarray,

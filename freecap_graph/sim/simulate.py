@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,6 +109,21 @@ def run_simulation(params: SceneParams, seed: int, *, motions: Sequence = (), mo
     Raises:
         PlacementError (an ``InputError``): the people do not fit into the area.
     """
+    model, scene, sweeps, ltruth, cams, ctruth, lidar_times, times = _stages(
+        params, seed, motions, model, progress)
+
+    t0 = time.perf_counter()
+    lres = lidar_frontend(params.frontends, ltruth, lidar_times, seed)
+    cres = {c.camera_id: camera_frontend(params.frontends, c, ctruth[c.camera_id], seed)
+            for c in cams}
+    times["frontends"] = time.perf_counter() - t0
+    return _finish(params, scene, cams, ltruth, ctruth, lres, cres, sweeps, lidar_times, times)
+
+
+def _stages(params: SceneParams, seed: int, motions: Sequence, model,
+            progress: Progress | None):
+    """Scene, LiDAR and camera stages: (model, scene, sweeps, LiDAR truth, cameras, camera
+    truths, LiDAR times, stage times)."""
     if model is None:
         from freecap_graph.body.model import load_body_model
 
@@ -120,12 +135,10 @@ def run_simulation(params: SceneParams, seed: int, *, motions: Sequence = (), mo
         progress("scene", 0, 1)
     scene = build_scene(params, seed, model, motions)
     times["scene"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
     lidar_times = np.arange(params.lidar.frames) / params.lidar.rate_hz
     sweeps, ltruth = _run_lidar(params, scene, model, poser, lidar_times, seed, progress)
     times["lidar"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
     cams = build_cameras(params.cameras, scene, params.duration_s, seed)
     ctruth = {}
@@ -134,13 +147,75 @@ def run_simulation(params: SceneParams, seed: int, *, motions: Sequence = (), mo
         if progress is not None:
             progress("cameras", i + 1, len(cams))
     times["cameras"] = time.perf_counter() - t0
+    return model, scene, sweeps, ltruth, cams, ctruth, lidar_times, times
 
-    t0 = time.perf_counter()
-    lres = lidar_frontend(params.frontends, ltruth, lidar_times, seed)
-    cres = {c.camera_id: camera_frontend(params.frontends, c, ctruth[c.camera_id], seed)
-            for c in cams}
-    times["frontends"] = time.perf_counter() - t0
 
+def simulate_windows(params: SceneParams, seed: int, window_s: float, overlap_s: float, *,
+                     motions: Sequence = (), model=None, margin_s: float = 0.5,
+                     progress: Progress | None = None) -> Iterator[Session]:
+    """A long session as consecutive, overlapping windows, each a ``Session`` of its own.
+
+    The scene, LiDAR, cameras and front-end stand-ins are simulated once for the whole
+    session (arrays linear in its length); only the dense (track, frame) layout of the
+    outputs, which grows with both the number of tracks and the number of frames, is done
+    per window. Track ids are global (the same person keeps the same LiDAR track id in
+    every window it spans), timestamps are session times, and a window's camera streams
+    hold the camera frames within ``margin_s`` of its LiDAR frames. A window of LiDAR
+    frames f0..f1-1 starts every ``window_s - overlap_s`` seconds. No raw scans:
+    ``lidar.save_points`` must be ``none``.
+
+    Raises:
+        InputError: ``save_points`` is not ``none``, or the window and overlap do not fit.
+    """
+    from freecap_graph.io.errors import InputError
+    from freecap_graph.sim.frontends import camera_track_set, lidar_track_set
+
+    if params.lidar.save_points != "none":
+        raise InputError(params.source or "<params>", "lidar.save_points",
+                         "windowed simulation keeps no raw scans: set it to none")
+    rate = params.lidar.rate_hz
+    n_win, n_over = round(window_s * rate), round(overlap_s * rate)
+    if not (n_win >= 3 and 0 <= n_over < n_win):
+        raise InputError("<windows>", "window_s/overlap_s",
+                         f"need a window of at least 3 frames and a smaller overlap, got "
+                         f"{window_s} s / {overlap_s} s")
+    model, scene, _, ltruth, cams, ctruth, lidar_times, _ = _stages(
+        params, seed, motions, model, progress)
+    lset = lidar_track_set(params.frontends, ltruth, lidar_times, seed)
+    csets = {c.camera_id: camera_track_set(params.frontends, c, ctruth[c.camera_id], seed)
+             for c in cams}
+    F = len(lidar_times)
+    step = n_win - n_over
+    for w, f0 in enumerate(range(0, max(F - n_over, 1), step)):
+        f1 = min(F, f0 + n_win)
+        lres = lset.assemble(f0, f1)
+        t_lo, t_hi = lidar_times[f0] - margin_s, lidar_times[f1 - 1] + margin_s
+        streams, wTc, ctimes, ctp = [], {}, {}, {}
+        for c in cams:
+            idx = np.flatnonzero((c.times_s >= t_lo) & (c.times_s <= t_hi))
+            a, b = (int(idx[0]), int(idx[-1]) + 1) if len(idx) else (0, 0)
+            people, tp = csets[c.camera_id].assemble(a, b)
+            streams.append(CameraStream(c.camera_id, c.intrinsics, people, c.rate_hz))
+            wTc[c.camera_id], ctimes[c.camera_id] = c.wTc[a:b], c.times_s[a:b]
+            ctp[c.camera_id] = tp
+        sl = slice(f0, f1)
+        gt = GroundTruth(
+            person_ids=np.arange(len(scene.people), dtype=np.int64),
+            joints_w=ltruth.joints_w[:, sl],
+            smpl=tuple(SmplParams(ltruth.theta_w[p, sl], person.beta.copy(),
+                                  ltruth.trans_w[p, sl], _BODY_MODEL)
+                       for p, person in enumerate(scene.people)),
+            camera_wTc=wTc, camera_times_s=ctimes, lidar_track_person=lres.track_person,
+            camera_track_person=ctp, point_person_ids=None)
+        yield Session(f"{params.name}_w{w:03d}", rate, lres.people, tuple(streams),
+                      None, gt)
+        if f1 >= F:
+            break
+
+
+def _finish(params, scene, cams, ltruth, ctruth, lres, cres, sweeps, lidar_times, times
+            ) -> SimResult:
+    """The assemble stage: raw scans, ground truth, the ``Session`` and its statistics."""
     t0 = time.perf_counter()
     scans, point_pids = _assemble_scans(params, sweeps, lres, lidar_times)
     gt = GroundTruth(

@@ -233,3 +233,43 @@ def test_fast_posing_equals_the_body_model(body_model):
     np.testing.assert_allclose(poser.vertices(theta, beta, trans), ref.vertices, atol=1e-10)
     np.testing.assert_allclose(poser.coco17(theta, beta, trans),
                                body_model.coco17(ref.vertices), atol=1e-10)
+
+
+def test_windows_cut_the_same_session_with_global_track_ids(body_model):
+    import dataclasses
+
+    from freecap_graph.sim.simulate import simulate_windows
+
+    params = load_scene_params("humanm3_like").with_overrides(persons=4, cameras=2, frames=120)
+    params = dataclasses.replace(params, lidar=dataclasses.replace(params.lidar,
+                                                                   save_points="none"))
+    full = run_simulation(params, 6, model=body_model).session
+    wins = list(simulate_windows(params, 6, 5.0, 1.0, model=body_model))
+    # 12 s in 5 s windows every 4 s: frames 0-49, 40-89, 80-119
+    assert [len(w.lidar_people.timestamps_s) for w in wins] == [50, 50, 40]
+    lp = full.lidar_people
+    for w, f0 in zip(wins, (0, 40, 80)):
+        wl = w.lidar_people
+        f1 = f0 + len(wl.timestamps_s)
+        np.testing.assert_array_equal(wl.timestamps_s, lp.timestamps_s[f0:f1])
+        # every track seen in the window, with its global id and the same values
+        seen = np.isfinite(lp.keypoints_w[:, f0:f1]).any((1, 2, 3))
+        np.testing.assert_array_equal(wl.track_ids, lp.track_ids[seen])
+        np.testing.assert_array_equal(wl.keypoints_w, lp.keypoints_w[seen, f0:f1])
+        np.testing.assert_array_equal(w.ground_truth.lidar_track_person,
+                                      full.ground_truth.lidar_track_person[seen])
+        np.testing.assert_array_equal(w.ground_truth.joints_w,
+                                      full.ground_truth.joints_w[:, f0:f1])
+        for wc, fc in zip(w.cameras, full.cameras):
+            t = wc.people.timestamps_s
+            a = int(np.searchsorted(fc.people.timestamps_s, t[0]))
+            cols = slice(a, a + len(t))
+            np.testing.assert_array_equal(t, fc.people.timestamps_s[cols])
+            pos = np.searchsorted(fc.people.track_ids, wc.people.track_ids)
+            np.testing.assert_array_equal(wc.people.keypoints_px,
+                                          fc.people.keypoints_px[pos, cols])
+            # no camera track with keypoints in the window is missing
+            has = (fc.people.keypoints_px[:, cols, :, 2] > 0).any((1, 2))
+            assert set(fc.people.track_ids[has]) <= set(wc.people.track_ids)
+    with pytest.raises(InputError, match="save_points"):
+        next(simulate_windows(load_scene_params("tiny"), 0, 5.0, 1.0, model=body_model))

@@ -1,0 +1,236 @@
+"""Long sessions as a stream of overlapping windows: solve each, stitch by track id.
+
+A session whose (track x frame) arrays do not fit in memory (hours, or minutes of a crowd
+with many track ids) is handled as consecutive windows, each a ``Session`` of its own
+(``sim.simulate.simulate_windows`` yields them; their timestamps are session times and
+their track ids global). ``solve_window`` runs the offline pipeline (PCM, graph) on one
+window; any order-preserving ``map`` runs it over the windows (``map``, an executor's, or
+``distributed.cluster.client_map``); ``stitch_windows`` joins the results: each LiDAR
+track's joints and each camera's poses on the LiDAR state grid, crossfaded over the
+overlaps as ``graph.chunked`` does (the outer quarter of each overlap dropped, a linear
+ramp over its middle half). Memory per window is bounded by the window length; the
+stitched result holds each track over its own span only.
+
+Accuracy (``WindowResult.errors``): each window scores its own solution on the frames it
+owns (from the middle of its overlap with the previous window to the middle of the next),
+so every frame is scored once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from freecap_graph.core.types import Session
+from freecap_graph.graph.chunked import Chunk, _blend_poses, chunk_weights
+
+
+@dataclass(frozen=True, eq=False)
+class WindowResult:
+    """One window's offline solution, on its LiDAR state grid.
+
+    Attributes:
+        name: the window session's name.
+        timestamps_s: (K,) its LiDAR times.
+        track_ids: (P,) its LiDAR tracks.
+        joints_w: (P, K, 24, 3) refined joints (NaN where not estimated).
+        camera_ids: cameras.
+        camera_wTc: per camera (K, 4, 4) poses on the grid; camera_valid: per camera (K,).
+        errors: sums over owned frames: ``ps_m``, ``pst_m`` (summed per-frame errors),
+            ``frames`` (scored person-frames), ``gt_frames``; empty without ground truth.
+        timings_s: stage -> wall time.
+    """
+
+    name: str
+    timestamps_s: np.ndarray
+    track_ids: np.ndarray
+    joints_w: np.ndarray
+    camera_ids: tuple[str, ...]
+    camera_wTc: tuple[np.ndarray, ...]
+    camera_valid: tuple[np.ndarray, ...]
+    errors: dict
+    timings_s: dict
+
+
+@dataclass(frozen=True, eq=False)
+class StitchedResult:
+    """A long session's stitched solution.
+
+    Attributes:
+        timestamps_s: (K,) the session's LiDAR grid.
+        tracks: track id -> (first state index, joints (n, 24, 3)) over the track's span.
+        camera_wTc / camera_valid: camera id -> (K, 4, 4) / (K,) on the grid.
+        mpjpe_ps_mm / mpjpe_pst_mm: over every window's owned frames (NaN without truth).
+        coverage: scored / ground-truth person-frames.
+    """
+
+    timestamps_s: np.ndarray
+    tracks: dict
+    camera_wTc: dict
+    camera_valid: dict
+    mpjpe_ps_mm: float
+    mpjpe_pst_mm: float
+    coverage: float
+
+
+def owned_range(index: int, starts: Sequence[int], stops: Sequence[int]) -> tuple[int, int]:
+    """Global frames [a, b) that window ``index`` scores (overlaps split in the middle)."""
+    a = starts[index] if index == 0 else (starts[index] + stops[index - 1]) // 2
+    b = stops[index] if index + 1 == len(starts) else (starts[index + 1] + stops[index]) // 2
+    return a, b
+
+
+def solve_window(session: Session, params=None, own_s: tuple[float, float] | None = None
+                 ) -> WindowResult:
+    """The offline pipeline (PCM + graph, no SMPL, no further chunking) on one window;
+    with ground truth, errors are summed over LiDAR times in ``own_s`` = [t0, t1)."""
+    from freecap_graph.pipeline.stages import PipelineParams, run_pipeline
+
+    params = dataclasses.replace(params or PipelineParams(), run_smpl=False, chunking=None,
+                                 uncertainty=False)
+    res = run_pipeline(session, "offline", params)
+    J = res.joints
+    errors: dict = {}
+    gt = session.ground_truth
+    if gt is not None:
+        t = J.timestamps_s
+        own = np.ones(len(t), bool) if own_s is None else (t >= own_s[0] - 1e-9) & (t < own_s[1] - 1e-9)
+        errors = _owned_errors(J.joints_w, J.track_ids, gt, own)
+    cids = tuple(res.camera_states)
+    return WindowResult(session.name, J.timestamps_s, J.track_ids, J.joints_w, cids,
+                        tuple(res.camera_states[c].wTc for c in cids),
+                        tuple(res.camera_states[c].valid for c in cids), errors,
+                        dict(res.timings_s))
+
+
+def _owned_errors(joints, track_ids, gt, own: np.ndarray) -> dict:
+    """Summed PS/PST errors (metres) over owned frames, as ``evaluate_joints`` scores them."""
+    pid_index = {int(p): i for i, p in enumerate(gt.person_ids)}
+    ps = pst = 0.0
+    n = n_gt = 0
+    tp = gt.lidar_track_person
+    for p, tid in enumerate(track_ids):
+        pid = int(tp[p]) if len(tp) == len(track_ids) else -1
+        if pid not in pid_index:
+            continue
+        e, g = joints[p][own], gt.joints_w[pid_index[pid]][own]
+        okg = np.isfinite(g).all((-1, -2))
+        ok = okg & np.isfinite(e).all((-1, -2))
+        n_gt += int(okg.sum())
+        if ok.any():
+            e, g = e[ok], g[ok]
+            pst += float(np.linalg.norm(e - g, axis=-1).mean(-1).sum())
+            ps += float(np.linalg.norm((e - e[:, :1]) - (g - g[:, :1]), axis=-1).mean(-1).sum())
+            n += int(ok.sum())
+    return {"ps_m": ps, "pst_m": pst, "frames": n, "gt_frames": n_gt}
+
+
+def window_jobs(windows: Iterable[Session]) -> Iterable[tuple[Session, tuple[float, float]]]:
+    """(window, owned time range) pairs; needs the next window's start, so it looks one
+    window ahead (at most two windows are held)."""
+    it = iter(windows)
+    prev = next(it, None)
+    prev_own0 = -np.inf
+    for cur in it:
+        t_prev, t_cur = prev.lidar_people.timestamps_s, cur.lidar_people.timestamps_s
+        mid = 0.5 * (t_cur[0] + t_prev[-1])
+        yield prev, (prev_own0, mid)
+        prev, prev_own0 = cur, mid
+    if prev is not None:
+        yield prev, (prev_own0, np.inf)
+
+
+def stitch_windows(results: Sequence[WindowResult], rate_hz: float) -> StitchedResult:
+    """Join window solutions (in time order) on the session's LiDAR grid (module docs)."""
+    if not results:
+        return StitchedResult(np.zeros(0), {}, {}, {}, float("nan"), float("nan"), 0.0)
+    t0 = float(results[0].timestamps_s[0])
+    starts = [round((float(r.timestamps_s[0]) - t0) * rate_hz) for r in results]
+    stops = [s + len(r.timestamps_s) for s, r in zip(starts, results)]
+    K = max(stops)
+    times = t0 + np.arange(K) / rate_hz
+    W = chunk_weights([Chunk(a, b) for a, b in zip(starts, stops)], K)
+    # spans of every track
+    span: dict[int, list[int]] = {}
+    for r, a in zip(results, starts):
+        ok = np.isfinite(r.joints_w).all((-1, -2))
+        for p, tid in enumerate(r.track_ids):
+            f = np.flatnonzero(ok[p])
+            if len(f):
+                lo, hi = a + int(f[0]), a + int(f[-1]) + 1
+                s = span.setdefault(int(tid), [lo, hi])
+                s[0], s[1] = min(s[0], lo), max(s[1], hi)
+    num = {t: np.zeros((b - a, 24, 3)) for t, (a, b) in span.items()}
+    den = {t: np.zeros(b - a) for t, (a, b) in span.items()}
+    cams_T: dict[str, np.ndarray] = {}
+    cams_w: dict[str, np.ndarray] = {}
+    for i, (r, a) in enumerate(zip(results, starts)):
+        w = W[i, a:a + len(r.timestamps_s)]
+        ok = np.isfinite(r.joints_w).all((-1, -2))
+        for p, tid in enumerate(r.track_ids):
+            if int(tid) not in span:
+                continue
+            s0 = span[int(tid)][0]
+            f = np.flatnonzero(ok[p] & (w > 0))
+            if len(f):
+                num[int(tid)][a + f - s0] += r.joints_w[p, f] * w[f, None, None]
+                den[int(tid)][a + f - s0] += w[f]
+        for cid, T, v in zip(r.camera_ids, r.camera_wTc, r.camera_valid):
+            if cid not in cams_T:
+                cams_T[cid] = np.tile(np.eye(4), (K, 1, 1))
+                cams_w[cid] = np.zeros(K)
+            use = np.flatnonzero(v & (w > 0))
+            g = a + use
+            acc = cams_w[cid][g]
+            first = acc == 0
+            cams_T[cid][g[first]] = T[use[first]]
+            more = ~first
+            if more.any():
+                alpha = w[use[more]] / (acc[more] + w[use[more]])
+                cams_T[cid][g[more]] = _blend_poses(cams_T[cid][g[more]], T[use[more]], alpha)
+            cams_w[cid][g] += w[use]
+    tracks = {}
+    for t, (a, b) in span.items():
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tracks[t] = (a, np.where(den[t][:, None, None] > 0, num[t] / den[t][:, None, None],
+                                     np.nan))
+    e = [r.errors for r in results if r.errors]
+    n = sum(x["frames"] for x in e)
+    n_gt = sum(x["gt_frames"] for x in e)
+    ps = 1e3 * sum(x["ps_m"] for x in e) / n if n else float("nan")
+    pst = 1e3 * sum(x["pst_m"] for x in e) / n if n else float("nan")
+    return StitchedResult(times, tracks, cams_T, {c: w > 0 for c, w in cams_w.items()}, ps,
+                          pst, n / n_gt if n_gt else 0.0)
+
+
+def run_windows(windows: Iterable[Session], params=None,
+                map_fn: Callable[[Callable, Sequence], Iterable] = map,
+                batch: int = 4) -> tuple[StitchedResult, list[WindowResult]]:
+    """``solve_window`` over ``windows`` through ``map_fn``, ``batch`` windows at a time (so
+    that only that many window sessions are held), then ``stitch_windows``."""
+    import functools
+
+    results: list[WindowResult] = []
+    pending: list[tuple[Session, tuple[float, float]]] = []
+    rate = None
+
+    def flush():
+        fn = functools.partial(_solve_job, params=params)
+        results.extend(map_fn(fn, list(pending)))
+        pending.clear()
+
+    for job in window_jobs(windows):
+        rate = rate or job[0].lidar_rate_hz
+        pending.append(job)
+        if len(pending) >= batch:
+            flush()
+    if pending:
+        flush()
+    return stitch_windows(results, rate or 10.0), results
+
+
+def _solve_job(job: tuple[Session, tuple[float, float]], params=None) -> WindowResult:
+    return solve_window(job[0], params, job[1])

@@ -1,0 +1,74 @@
+"""Checkpoints of the lifter: safetensors weights plus string metadata.
+
+Metadata keys (all strings): ``format`` (``freecap.lifter``), ``version``, ``model_name``
+and ``model_fingerprint`` (the body model whose skeleton the joint loss used),
+``input`` (``INPUT_SPEC``), ``output`` (``OUTPUT_SPEC``), ``window`` (training window),
+``net`` (JSON of ``NetConfig``) and ``training`` (JSON: command, seeds, steps, wall time,
+losses). ``load_checkpoint`` refuses, with ``CheckpointError``, a file that is not such a
+checkpoint, has another version, input or output, or whose tensors do not fit.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file
+
+from freecap_graph.body.model import BodyModel
+from freecap_graph.body.solver import CheckpointError
+from learned.lifter.data import MIN_KEYPOINTS, NUM_FEATURES
+from learned.lifter.net import LifterNet, NetConfig
+from learned.smpl_solver.checkpoint import model_fingerprint, read_metadata, save_net
+
+FORMAT = "freecap.lifter"
+VERSION = "1"
+INPUT_SPEC = f"coco17(x,y,conf):bbox_normalised;features:{NUM_FEATURES};min_keypoints:{MIN_KEYPOINTS}"
+OUTPUT_SPEC = "smpl_body_pose(23,rot6d):local"
+
+__all__ = ["FORMAT", "INPUT_SPEC", "OUTPUT_SPEC", "VERSION", "CheckpointError",
+           "load_checkpoint", "save_checkpoint"]
+
+
+def save_checkpoint(path: str | Path, net: LifterNet, model: BodyModel, training: dict, *,
+                    window: int) -> None:
+    meta = {"format": FORMAT, "version": VERSION, "model_name": model.name,
+            "model_fingerprint": model_fingerprint(model), "input": INPUT_SPEC,
+            "output": OUTPUT_SPEC, "window": str(int(window)),
+            "net": json.dumps(net.cfg.to_dict()),
+            "training": json.dumps(training, sort_keys=True)}
+    save_net(path, net, meta)
+
+
+def load_checkpoint(path: str | Path) -> tuple[LifterNet, dict]:
+    """(net in eval mode, metadata with ``net``/``training`` parsed). Raises CheckpointError."""
+    meta = read_metadata(path)
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a lifter checkpoint (format "
+                              f"{meta.get('format')!r}, expected {FORMAT!r})")
+    if meta.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {meta.get('version')!r}, this code "
+                              f"reads version {VERSION!r}; retrain with "
+                              "python -m learned.lifter.train")
+    for key, want in (("input", INPUT_SPEC), ("output", OUTPUT_SPEC)):
+        if meta.get(key) != want:
+            raise CheckpointError(f"{path}: checkpoint {key} {meta.get(key)!r} does not match "
+                                  f"this code's ({want!r}); retrain with "
+                                  "python -m learned.lifter.train")
+    try:
+        cfg = NetConfig.from_dict(json.loads(meta["net"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: bad metadata ({e})") from None
+    net = LifterNet(cfg)
+    try:
+        state = load_file(str(path))
+        net.load_state_dict({k: v.to(torch.float32) for k, v in state.items()}, strict=True)
+    except (RuntimeError, SafetensorError) as e:
+        raise CheckpointError(f"{path}: tensors do not fit the architecture in its "
+                              f"metadata ({str(e).splitlines()[0]})") from None
+    net.eval()
+    out: dict = dict(meta)
+    out.update(net=cfg.to_dict(), training=json.loads(meta.get("training", "{}")))
+    return net, out

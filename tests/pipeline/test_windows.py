@@ -1,0 +1,97 @@
+"""Long sessions as windows: owned ranges partition the session, stitching is exact where
+windows agree, and on a session that still fits one solve the windowed result is close to
+it (measured: humanm3_like, 4 people, 2 cameras, 20 s, seed 3, 8 s windows with 2 s
+overlap: MPJPE PS 48.7 windowed vs 47.8 mm whole; joints median 10.6 mm apart)."""
+
+from __future__ import annotations
+
+import dataclasses
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from freecap_graph.pipeline.windows import (
+    WindowResult,
+    run_windows,
+    stitch_windows,
+    window_jobs,
+)
+
+
+def _window(t0, n, tracks, value):
+    t = t0 + np.arange(n) / 10.0
+    J = np.broadcast_to(value, (len(tracks), n, 24, 3)).copy()
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, 0, 3] = value
+    return WindowResult("w", t, np.array(tracks), J, ("cam0",), (T,), (np.ones(n, bool),),
+                        {}, {})
+
+
+def test_stitch_is_exact_where_windows_agree_and_blends_in_overlaps():
+    a = _window(0.0, 50, [1, 2], 1.0)
+    b = _window(4.0, 50, [2, 3], 1.0)
+    st = stitch_windows([a, b], 10.0)
+    assert len(st.timestamps_s) == 90
+    assert set(st.tracks) == {1, 2, 3}
+    s2, J2 = st.tracks[2]
+    assert s2 == 0 and len(J2) == 90 and np.allclose(J2, 1.0)
+    assert st.tracks[3][0] == 40 and st.tracks[1][1].shape[0] == 50
+    assert np.allclose(st.camera_wTc["cam0"][:, 0, 3], 1.0) and st.camera_valid["cam0"].all()
+    # disagreeing windows: each owns its edge, the overlap's middle is a ramp between them
+    b2 = _window(4.0, 50, [2], 3.0)
+    _, J = stitch_windows([a, b2], 10.0).tracks[2]
+    x = J[:, 0, 0]
+    assert np.allclose(x[:42], 1.0) and np.allclose(x[48:], 3.0)
+    assert np.all(np.diff(x[40:50]) >= 0) and 1.0 < x[45] < 3.0
+
+
+def test_owned_ranges_split_overlaps_in_the_middle():
+    class W:
+        def __init__(self, t0, n):
+            self.lidar_people = type("L", (), {"timestamps_s": t0 + np.arange(n) / 10.0})
+
+    jobs = list(window_jobs([W(0.0, 50), W(4.0, 50), W(8.0, 40)]))
+    owns = [o for _, o in jobs]
+    assert owns[0][0] == -np.inf and owns[-1][1] == np.inf
+    assert owns[0][1] == owns[1][0] == pytest.approx((4.0 + 4.9) / 2)
+    assert owns[1][1] == owns[2][0] == pytest.approx((8.0 + 8.9) / 2)
+    assert list(window_jobs([])) == []
+
+
+@pytest.fixture(scope="module")
+def small_windows():
+    from freecap_graph.sim.params import load_scene_params
+
+    p = load_scene_params("humanm3_like").with_overrides(persons=3, cameras=2, frames=120)
+    return dataclasses.replace(p, lidar=dataclasses.replace(p.lidar, save_points="none"))
+
+
+def test_windowed_solve_is_close_to_the_whole_solve_and_executor_independent(small_windows):
+    from freecap_graph.evaluation.session_eval import evaluate_joints
+    from freecap_graph.pipeline.stages import PipelineParams, run_pipeline
+    from freecap_graph.sim.simulate import simulate, simulate_windows
+
+    st, res = run_windows(simulate_windows(small_windows, 3, 6.0, 2.0), map_fn=map)
+    assert len(res) == 3 and np.isfinite(st.mpjpe_ps_mm) and st.coverage > 0.5
+    with ThreadPoolExecutor(2) as ex:
+        st2, _ = run_windows(simulate_windows(small_windows, 3, 6.0, 2.0), map_fn=ex.map)
+    assert st2.mpjpe_ps_mm == st.mpjpe_ps_mm
+    for t, (a, J) in st.tracks.items():
+        np.testing.assert_array_equal(st2.tracks[t][1], J)
+    session = simulate(small_windows, 3)
+    whole = run_pipeline(session, "offline", PipelineParams(run_smpl=False, chunking=None))
+    rep = evaluate_joints(whole.joints, session.ground_truth, 0.1)
+    assert abs(st.mpjpe_ps_mm - rep.mpjpe_ps_mm) < 10.0
+    # every whole-solve track with estimates is in the stitched result, close to it
+    d = []
+    for i, tid in enumerate(whole.joints.track_ids):
+        ok_w = np.isfinite(whole.joints.joints_w[i]).all((-1, -2))
+        if ok_w.sum() < 10:
+            continue
+        assert int(tid) in st.tracks
+        a, J = st.tracks[int(tid)]
+        F = whole.joints.joints_w[i, a:a + len(J)]
+        ok = np.isfinite(F).all((1, 2)) & np.isfinite(J).all((1, 2))
+        d.append(np.linalg.norm(F[ok] - J[ok], axis=-1).ravel())
+    assert np.median(np.concatenate(d)) < 0.03
