@@ -214,8 +214,8 @@ def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from freecap_graph.graph.chunked import plan_chunks, solve_chunked
     from freecap_graph.distributed.cluster import batch_client, client_map
+    from freecap_graph.graph.chunked import plan_chunks, solve_chunked
     from freecap_graph.pipeline.config import load_pipeline_params
     from freecap_graph.pipeline.stages import make_problem, run_matching
     from freecap_graph.sim.params import load_scene_params
@@ -295,6 +295,103 @@ def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons:
     return out
 
 
+def _single_pipeline(scene_params, seed: int, params) -> dict:
+    """In a fresh process: simulate the whole session and run the offline pipeline on it in
+    one piece (no windows, no chunks), as for a session loaded whole."""
+    from freecap_graph.evaluation.session_eval import evaluate_joints
+    from freecap_graph.pipeline.stages import run_pipeline
+    from freecap_graph.sim.simulate import simulate
+
+    base = _warm_worker()
+    t0 = time.perf_counter()
+    session = simulate(scene_params, seed)
+    sim_s = time.perf_counter() - t0
+    sim_peak = _peak_rss_mb()
+    t0 = time.perf_counter()
+    res = run_pipeline(session, "offline", dataclasses.replace(params, run_smpl=False,
+                                                               chunking=None))
+    wall = time.perf_counter() - t0
+    rep = evaluate_joints(res.joints, session.ground_truth, 1.0 / session.lidar_rate_hz)
+    return {"simulate_s": sim_s, "pipeline_s": wall, "baseline_rss_mb": base,
+            "peak_rss_after_simulation_mb": sim_peak, "peak_rss_mb": _peak_rss_mb(),
+            "mpjpe_ps_mm": rep.mpjpe_ps_mm, "mpjpe_pst_mm": rep.mpjpe_pst_mm}
+
+
+def bench_windowed_session(length_s: float, *, scene: str = "humanm3_like", persons: int = 10,
+                           cameras: int = 2, seed: int = 0, window_s: float = 30.0,
+                           overlap_s: float = 5.0, workers: int = 2, run_single: bool = True,
+                           params=None, progress: Progress | None = None) -> dict:
+    """A long session as windows (``sim.simulate_windows`` -> ``pipeline.windows``), the
+    windows solved on a local Dask cluster, against the whole session in one process.
+
+    The driver simulates the scene, LiDAR, cameras and stand-ins once (arrays linear in the
+    length) and lays out one window at a time; the workers hold one window each."""
+    from freecap_graph.distributed.cluster import batch_client, client_map
+    from freecap_graph.pipeline.config import load_pipeline_params
+    from freecap_graph.pipeline.windows import run_windows
+    from freecap_graph.sim.params import load_scene_params
+    from freecap_graph.sim.simulate import simulate_windows
+
+    params = params or load_pipeline_params(None)
+    sp = load_scene_params(scene)
+    sp = sp.with_overrides(persons=persons, cameras=cameras,
+                           frames=round(length_s * sp.lidar.rate_hz))
+    sp = dataclasses.replace(sp, lidar=dataclasses.replace(sp.lidar, save_points="none"))
+    out = {"length_s": length_s, "scene": scene, "persons": persons, "cameras": cameras,
+           "window_s": window_s, "overlap_s": overlap_s, "workers": workers}
+    import resource
+
+    with batch_client(workers=workers) as client:
+        base = client.run(_warm_worker)
+        t0 = time.perf_counter()
+        t_sim = [0.0]
+
+        def windows():
+            it = simulate_windows(sp, seed, window_s, overlap_s)
+            while True:
+                a = time.perf_counter()
+                w = next(it, None)
+                t_sim[0] += time.perf_counter() - a
+                if w is None:
+                    return
+                yield w
+
+        stitched, results = run_windows(windows(), params, client_map(client),
+                                        batch=2 * workers)
+        wall = time.perf_counter() - t0
+        peak = client.run(_peak_rss_mb)
+    out["windowed"] = {
+        "windows": len(results), "wall_s": wall, "simulate_s": t_sim[0],
+        "solve_wall_s": wall - t_sim[0],
+        "window_pipeline_s_sum": float(sum(sum(r.timings_s.values()) for r in results)),
+        "worker_peak_rss_mb": max(peak.values()), "worker_baseline_rss_mb": max(base.values()),
+        "driver_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "tracks": len(stitched.tracks), "mpjpe_ps_mm": stitched.mpjpe_ps_mm,
+        "mpjpe_pst_mm": stitched.mpjpe_pst_mm, "coverage": stitched.coverage}
+    if progress:
+        w = out["windowed"]
+        progress(f"windowed {length_s:g} s: {w['windows']} windows, {wall:.0f} s "
+                 f"(simulation {t_sim[0]:.0f} s), worker peak {w['worker_peak_rss_mb']:.0f} MB, "
+                 f"driver peak {w['driver_peak_rss_mb']:.0f} MB, PS {w['mpjpe_ps_mm']:.1f} mm")
+    out["single"] = None
+    if run_single:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
+
+        ctx = multiprocessing.get_context("spawn")
+        t0 = time.perf_counter()
+        try:
+            with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+                out["single"] = pool.submit(_single_pipeline, sp, seed, params).result()
+        except (BrokenProcessPool, MemoryError) as e:
+            out["single"] = {"failed": f"{type(e).__name__}: {e}",
+                             "after_s": time.perf_counter() - t0}
+        if progress:
+            progress(f"single {length_s:g} s: {out['single']}")
+    return out
+
+
 def run_batch_benchmark(*, sessions: int = 8, scene: str = "tiny", frames: int | None = 60,
                         workers: Sequence[int] = (1, 2), repeats: int = 2,
                         long_seconds: Sequence[float] = (10.0,),
@@ -302,7 +399,7 @@ def run_batch_benchmark(*, sessions: int = 8, scene: str = "tiny", frames: int |
                         long_cameras: int = 2, chunking: ChunkParams = DEFAULT_CHUNKS,
                         chunk_workers: int = 2, single_max_s: float | None = None,
                         throughput: bool = True, long: bool = True, seed: int = 0,
-                        work_dir: str | os.PathLike | None = None,
+                        work_dir: str | os.PathLike | None = None, windowed: bool = False,
                         progress: Progress | None = None) -> dict:
     """Both measurements; a JSON-ready dict.
 
@@ -329,7 +426,16 @@ def run_batch_benchmark(*, sessions: int = 8, scene: str = "tiny", frames: int |
             result["throughput"] = {"scene": scene, "frames": frames,
                                     **bench_throughput(dirs, params, workers, root / "results",
                                                        repeats, progress)}
-        if long:
+        if long and windowed:
+            result["windowed"] = [
+                bench_windowed_session(L, scene=long_scene, persons=long_persons,
+                                       cameras=long_cameras, seed=seed,
+                                       window_s=chunking.chunk_s, overlap_s=chunking.overlap_s,
+                                       workers=chunk_workers, params=params,
+                                       run_single=single_max_s is None or L <= single_max_s,
+                                       progress=progress)
+                for L in long_seconds]
+        elif long:
             result["long"] = [
                 bench_long_session(L, scene=long_scene, persons=long_persons,
                                    cameras=long_cameras, seed=seed, chunking=chunking,
@@ -356,6 +462,10 @@ def register_bench_batch(bench_sub) -> None:
     p.add_argument("--long-scene", default="humanm3_like")
     p.add_argument("--long-persons", type=int, default=10)
     p.add_argument("--long-cameras", type=int, default=2)
+    p.add_argument("--windowed", action="store_true",
+                   help="long sessions as windows (simulate_windows + pipeline.windows: "
+                        "memory flat in length) instead of one simulated session chunked "
+                        "in the graph; --chunk-s/--overlap-s are the window lengths")
     p.add_argument("--chunk-s", type=float, default=30.0)
     p.add_argument("--overlap-s", type=float, default=5.0)
     p.add_argument("--chunk-workers", type=int, default=2)
@@ -394,7 +504,7 @@ def run_bench_batch_cmd(args) -> int:
         long_persons=args.long_persons, long_cameras=args.long_cameras, chunking=chunking,
         chunk_workers=args.chunk_workers, single_max_s=args.single_max_s,
         throughput=not args.skip_throughput, long=not args.skip_long, seed=args.seed,
-        work_dir=args.work_dir, progress=lambda msg: log.info("%s", msg))
+        work_dir=args.work_dir, windowed=args.windowed, progress=lambda msg: log.info("%s", msg))
     if args.json:
         from freecap_graph.distributed.batch import _jsonable
 
@@ -414,6 +524,22 @@ def run_bench_batch_cmd(args) -> int:
                                      for n, v in t["best_sessions_per_min"].items()))
         for k, v in t["speedup"].items():
             print(f"  speedup {k.replace('_', ' ')}: {_f(v, 2)}x")
+    for L in res.get("windowed", []):
+        w, s1 = L["windowed"], L["single"]
+        print(f"long session {L['length_s']:g} s as {w['windows']} windows of {L['window_s']:g} s "
+              f"(overlap {L['overlap_s']:g} s) on {L['workers']} workers: {_f(w['wall_s'])} s "
+              f"({_f(w['simulate_s'])} s simulating), worker peak {_f(w['worker_peak_rss_mb'], 0)}"
+              f" MB, driver peak {_f(w['driver_peak_rss_mb'], 0)} MB, MPJPE PS "
+              f"{_f(w['mpjpe_ps_mm'])} / PST {_f(w['mpjpe_pst_mm'])} mm")
+        if s1 is None:
+            print("  whole    not run (--single-max-s)")
+        elif "failed" in s1:
+            print(f"  whole    failed after {_f(s1['after_s'])} s: {s1['failed']}")
+        else:
+            print(f"  whole    1 process: simulate {_f(s1['simulate_s'])} s + pipeline "
+                  f"{_f(s1['pipeline_s'])} s, peak {_f(s1['peak_rss_mb'], 0)} MB (after "
+                  f"simulating {_f(s1['peak_rss_after_simulation_mb'], 0)} MB), MPJPE PS "
+                  f"{_f(s1['mpjpe_ps_mm'])} / PST {_f(s1['mpjpe_pst_mm'])} mm")
     for L in res.get("long", []):
         c, s = L["chunked"], L["single"]
         print(f"long session {L['length_s']:g} s ({L['persons']} people, {L['cameras']} "

@@ -23,3 +23,15 @@ def test_benchmark_reports_every_figure(tmp_path):
     assert long["chunked"]["worker_peak_rss_mb"] >= long["chunked"]["worker_baseline_rss_mb"] > 0
     assert long["single"]["peak_rss_mb"] >= long["single"]["baseline_rss_mb"] > 0
     assert long["agreement"]["joint_median_mm"] < 50
+
+
+def test_windowed_long_session_benchmark_reports_both_paths():
+    from freecap_graph.distributed.bench import bench_windowed_session
+
+    out = bench_windowed_session(6.0, persons=2, cameras=1, window_s=3.0, overlap_s=1.0,
+                                 workers=1, run_single=True)
+    w, s = out["windowed"], out["single"]
+    assert w["windows"] == 3 and w["worker_peak_rss_mb"] > w["worker_baseline_rss_mb"] > 0
+    assert w["tracks"] >= 2 and 0 < w["mpjpe_ps_mm"] < 200 and 0 < w["coverage"] <= 1
+    assert s["peak_rss_mb"] >= s["peak_rss_after_simulation_mb"] > 0
+    assert abs(s["mpjpe_ps_mm"] - w["mpjpe_ps_mm"]) < 30
