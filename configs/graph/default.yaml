@@ -45,3 +45,4 @@ solver:
   relative_error_tol: 1.0e-3   # the last 0.4 % of cost took 3/4 of the iterations (BENCHMARKS.md)
   absolute_error_tol: 1.0e-5
   lambda_upper_bound: 1.0e+6
+  lambda_lower_bound: 1.0e-2   # no collapse to 1e-8 and 9 retries back (BENCHMARKS.md)

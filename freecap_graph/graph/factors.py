@@ -68,13 +68,12 @@ def add_lidar_priors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarra
                      kp: np.ndarray, sigma_m: np.ndarray, noise: NoiseCache) -> int:
     """Priors on person p's joints at states ``k_idx``; kp (n, 24, 3), sigma_m (n, 24)."""
     n = 0
-    for i, k in enumerate(k_idx):
-        for j in range(kp.shape[1]):
-            s = sigma_m[i, j]
-            if np.isfinite(s) and np.isfinite(kp[i, j, 0]):
-                graph.add(gtsam.PriorFactorPoint3(keys.joint_key(p, j, int(k)), kp[i, j],
-                                                  noise.iso(3, float(s))))
-                n += 1
+    table = keys.joint_key_table(p, k_idx, kp.shape[1])
+    ok = np.isfinite(sigma_m) & np.isfinite(kp[..., 0])
+    for i, j in zip(*np.nonzero(ok)):
+        graph.add(gtsam.PriorFactorPoint3(table[i][j], kp[i, j],
+                                          noise.iso(3, float(sigma_m[i, j]))))
+        n += 1
     return n
 
 
@@ -90,15 +89,16 @@ def add_lidar_bone_vectors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.
         return 0
     ratio = lp.bone_vector_sigma_m / lp.sigma_m
     n = 0
-    for i, k in enumerate(k_idx):
+    table = keys.joint_key_table(p, k_idx, kp.shape[1])
+    for i in range(len(k_idx)):
         if at is not None and not at[i]:
             continue
+        row, sa, fin = table[i], sigma_abs_m[i], np.isfinite(kp[i, :, 0])
         for a, c in bones:
-            s = max(sigma_abs_m[i, a], sigma_abs_m[i, c]) * ratio
-            if np.isfinite(s) and np.isfinite(kp[i, a, 0]) and np.isfinite(kp[i, c, 0]):
-                graph.add(gtsam.BetweenFactorPoint3(keys.joint_key(p, a, int(k)),
-                                                    keys.joint_key(p, c, int(k)),
-                                                    kp[i, c] - kp[i, a], noise.iso(3, float(s))))
+            s = max(sa[a], sa[c]) * ratio
+            if fin[a] and fin[c] and np.isfinite(s):
+                graph.add(gtsam.BetweenFactorPoint3(row[a], row[c], kp[i, c] - kp[i, a],
+                                                    noise.iso(3, float(s))))
                 n += 1
     return n
 
@@ -109,17 +109,28 @@ def constant_velocity_coeffs(t0: float, t1: float, t2: float) -> tuple[float, fl
     return 2.0 / (d0 * (d0 + d1)), -2.0 / (d0 * d1), 2.0 / (d1 * (d0 + d1))
 
 
+_EYE3 = np.eye(3)
+_ZERO3 = np.zeros(3)
+
+
 def constant_velocity_factor(k0: int, k1: int, k2: int, t: tuple[float, float, float],
-                             sigma_accel_mps2: float) -> gtsam.LinearContainerFactor:
+                             sigma_accel_mps2: float, *, noise_model=None,
+                             linearization_point: gtsam.Values | None = None
+                             ) -> gtsam.LinearContainerFactor:
     """Linear 3-frame constant-velocity factor on Point3 keys (exact: Point3 is a vector
-    space). Residual: the finite-difference acceleration, sigma in m/s^2."""
+    space). Residual: the finite-difference acceleration, sigma in m/s^2.
+
+    ``noise_model`` (the isotropic sigma model, to share between factors) and
+    ``linearization_point`` (any Values holding zeros at the three keys: the factor keeps
+    only its own keys) are for bulk building; both default to fresh ones."""
     c0, c1, c2 = constant_velocity_coeffs(*t)
-    eye = np.eye(3)
-    jf = gtsam.JacobianFactor(k0, c0 * eye, k1, c1 * eye, k2, c2 * eye, np.zeros(3),
-                              gtsam.noiseModel.Isotropic.Sigma(3, sigma_accel_mps2))
-    lin = gtsam.Values()
-    for k in (k0, k1, k2):
-        lin.insert(k, np.zeros(3))
+    nm = noise_model or gtsam.noiseModel.Isotropic.Sigma(3, sigma_accel_mps2)
+    jf = gtsam.JacobianFactor(k0, c0 * _EYE3, k1, c1 * _EYE3, k2, c2 * _EYE3, _ZERO3, nm)
+    lin = linearization_point
+    if lin is None:
+        lin = gtsam.Values()
+        for k in (k0, k1, k2):
+            lin.insert(k, _ZERO3)
     return gtsam.LinearContainerFactor(jf, lin)
 
 
@@ -128,14 +139,19 @@ def add_joint_smoothness(graph, p: int, k_idx: np.ndarray, t_s: np.ndarray,
     """Constant velocity along each joint's chain over consecutive states ``k_idx``."""
     n = 0
     sig = params.joint_smoothness.sigma_per_joint()
+    models = {float(x): gtsam.noiseModel.Isotropic.Sigma(3, float(x)) for x in set(sig.tolist())}
+    table = keys.joint_key_table(p, k_idx)
+    zeros = gtsam.Values()  # one shared linearization point (zeros) for the person's keys
+    for row in table:
+        for k in row:
+            zeros.insert(k, _ZERO3)
     for i in range(len(k_idx) - 2):
-        ks = k_idx[i:i + 3]
-        ts = (float(t_s[ks[0]]), float(t_s[ks[1]]), float(t_s[ks[2]]))
+        ts = (float(t_s[k_idx[i]]), float(t_s[k_idx[i + 1]]), float(t_s[k_idx[i + 2]]))
+        r0, r1, r2 = table[i], table[i + 1], table[i + 2]
         for j in range(24):
-            graph.add(constant_velocity_factor(keys.joint_key(p, j, int(ks[0])),
-                                               keys.joint_key(p, j, int(ks[1])),
-                                               keys.joint_key(p, j, int(ks[2])), ts,
-                                               float(sig[j])))
+            s = float(sig[j])
+            graph.add(constant_velocity_factor(r0[j], r1[j], r2[j], ts, s,
+                                               noise_model=models[s], linearization_point=zeros))
             n += 1
     return n
 
@@ -144,13 +160,12 @@ def add_bone_lengths(graph, p: int, k_idx: np.ndarray, lengths_m: np.ndarray,
                      bones: tuple[tuple[int, int], ...], sigma_m: float, noise: NoiseCache) -> int:
     n = 0
     m = noise.iso(1, sigma_m)
-    for k in k_idx:
-        for b, (a, c) in enumerate(bones):
-            if np.isfinite(lengths_m[b]):
-                graph.add(gtsam.RangeFactor3(keys.joint_key(p, a, int(k)),
-                                             keys.joint_key(p, c, int(k)),
-                                             float(lengths_m[b]), m))
-                n += 1
+    use = [(a, c, float(lengths_m[b])) for b, (a, c) in enumerate(bones)
+           if np.isfinite(lengths_m[b])]
+    for row in keys.joint_key_table(p, k_idx):
+        for a, c, length in use:
+            graph.add(gtsam.RangeFactor3(row[a], row[c], length, m))
+            n += 1
     return n
 
 

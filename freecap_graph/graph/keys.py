@@ -66,6 +66,19 @@ def joint_key(p: int, j: int, t: int) -> int:
     return _sym(JOINT_CHAR, (p << 40) | (j << _T_BITS) | t)
 
 
+def joint_key_table(p: int, t_idx, num_joints: int = 24) -> list[list[int]]:
+    """``table[i][j] == joint_key(p, j, t_idx[i])`` for every state in ``t_idx``, as plain
+    ints (range-checked once; building graphs calls ``joint_key`` hundreds of thousands
+    of times)."""
+    t_list = [int(t) for t in t_idx]
+    _check("p", p, 16)
+    _check("j", num_joints - 1, 8)
+    for t in (min(t_list, default=0), max(t_list, default=0)):
+        _check("t", t, _T_BITS)
+    base = (ord(JOINT_CHAR) << _CHAR_SHIFT) | (p << 40)
+    return [[base | (j << _T_BITS) | t for j in range(num_joints)] for t in t_list]
+
+
 def landmark_key(p: int, k: int, t: int) -> int:
     """Key of detector keypoint ``k`` of person ``p`` at state frame ``t``."""
     _check("p", p, 16)

@@ -166,9 +166,9 @@ def build_graph(problem: GraphProblem, params: GraphParams,
         k_idx = p_states[p]
         if k_idx.size == 0:
             continue
-        for i, k in enumerate(k_idx):
+        for row, X0 in zip(keys.joint_key_table(p, k_idx), p_init[p]):
             for j in range(24):
-                values.insert(keys.joint_key(p, j, int(k)), p_init[p][i, j])
+                values.insert(row[j], X0[j])
         sig = F.lidar_sigma_m(problem.lidar_conf[p, k_idx], range_m[p, k_idx],
                               problem.num_points[p, k_idx][:, None], params)
         counts["lidar"] += F.add_lidar_priors(graph, p, k_idx, problem.lidar_kp[p, k_idx], sig,
@@ -209,12 +209,11 @@ def build_graph(problem: GraphProblem, params: GraphParams,
                            params.reprojection.sigma_px / np.maximum(kp[..., 2], 1e-3))
             sig = np.where(ok, sig, np.inf)
             pk = np.zeros(ok.shape, np.int64)
+            table = keys.joint_key_table(p, k_idx)
             for i, k in enumerate(k_idx):
-                for m in range(ok.shape[1]):
-                    if not ok[i, m]:
-                        continue
+                for m in np.flatnonzero(ok[i]):
                     if one_hot[m]:
-                        pk[i, m] = keys.joint_key(p, int(cam.smpl_idx[m]), int(k))
+                        pk[i, m] = table[i][int(cam.smpl_idx[m])]
                         continue
                     lk = keys.landmark_key(p, m, int(k))
                     pk[i, m] = lk
@@ -223,7 +222,7 @@ def build_graph(problem: GraphProblem, params: GraphParams,
                         js = np.flatnonzero(cam.weights[m])
                         values.insert(lk, X[i, m])
                         graph.add(F.landmark_factor(
-                            lk, [keys.joint_key(p, int(j), int(k)) for j in js], cam.weights[m, js],
+                            lk, [table[i][int(j)] for j in js], cam.weights[m, js],
                             max(float(cam.offset_m[m]), params.reprojection.min_landmark_sigma_m)))
                         counts["landmark"] += 1
             pending.append((pk, k_idx, kp[..., :2], sig))
@@ -263,6 +262,7 @@ def _lm_params(params: GraphParams, progress: Callable[[int, float], None] | Non
     lm.setRelativeErrorTol(sp.relative_error_tol)
     lm.setAbsoluteErrorTol(sp.absolute_error_tol)
     lm.setlambdaUpperBound(sp.lambda_upper_bound)
+    lm.setlambdaLowerBound(sp.lambda_lower_bound)
     if sp.linear_solver == "pcg":
         lm.setLinearSolverType("ITERATIVE")
         pcg = gtsam.PCGSolverParameters()

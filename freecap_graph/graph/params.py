@@ -112,6 +112,10 @@ class SolverParams:
     relative_error_tol: float = 1e-3
     absolute_error_tol: float = 1e-5
     lambda_upper_bound: float = 1e6
+    # LM's damping may not fall below this: with the inexact PCG steps, lambda collapsing
+    # to 1e-8 cost up to 9 retries of a 2 s solve to climb back (same final error, solve
+    # time 34-50 s -> 22 s on a 10-person, 2-camera, 100-frame problem; BENCHMARKS.md)
+    lambda_lower_bound: float = 1e-2
 
 
 @dataclass(frozen=True)

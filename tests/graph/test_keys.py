@@ -44,3 +44,17 @@ def test_key_range_checked():
         keys.camera_key(-1, 0)
     with pytest.raises(ValueError):
         keys.decode(gtsam.symbol("q", 1))
+
+
+def test_joint_key_table_matches_joint_key_and_checks_ranges():
+    t = [0, 5, 17, 2**31]
+    table = keys.joint_key_table(7, t)
+    assert len(table) == 4 and all(len(r) == 24 for r in table)
+    for i, k in enumerate(t):
+        for j in range(24):
+            assert table[i][j] == keys.joint_key(7, j, k)
+    assert keys.joint_key_table(3, []) == []
+    with pytest.raises(keys.KeyError_):
+        keys.joint_key_table(2**16, [0])
+    with pytest.raises(keys.KeyError_):
+        keys.joint_key_table(0, [2**32])
