@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration-s", type=float, default=30.0)
     p.add_argument("--val-scenes", type=int, default=2)
     p.add_argument("--cmu", default=None, help="folder of CMU .bvh clips (optional)")
-    p.add_argument("--perturb-sigma-rad", type=float, default=0.35,
+    p.add_argument("--perturb-sigma-rad", type=float, default=0.15,
                    help="smooth random joint-rotation offsets in 3 of 4 scenes (0: off)")
     p.add_argument("--cache", default=str(DEFAULT_CACHE_DIR))
     p.add_argument("--no-cache", action="store_true")
