@@ -41,10 +41,11 @@ def track_person_by_points(labels: np.ndarray, point_person_ids: np.ndarray,
 
 
 def apply_frontend(session: Session, frontend: Frontend = "standin", *,
-                   checkpoint: str | None = None, lifter_checkpoint: str | None = None
-                   ) -> Session:
+                   checkpoint: str | None = None, lifter_checkpoint: str | None = None,
+                   lift_cameras: bool = True) -> Session:
     """``session`` with the LiDAR observations of ``frontend`` (module docs).
 
+    ``lift_cameras`` False keeps the session's camera body poses in ``learned`` mode.
     Ground truth that refers to LiDAR tracks (``lidar_track_person``) is re-derived from
     the true per-point person ids, so evaluation stays valid; without them every new track
     counts as unmatched to the truth (logged).
@@ -74,6 +75,9 @@ def apply_frontend(session: Session, frontend: Frontend = "standin", *,
             log.warning("no per-point ground truth: learned tracks cannot be scored")
             ltp = np.full(len(people.track_ids), -1, np.int64)
         gt = dataclasses.replace(gt, lidar_track_person=ltp)
+    if not lift_cameras:  # keep the session's camera body poses (for comparisons)
+        return dataclasses.replace(session, lidar_people=people, scans=tracked.scans,
+                                   ground_truth=gt)
     from freecap_graph.frontend.camera_lifter import lift_camera_people
 
     cams = tuple(dataclasses.replace(c, people=lift_camera_people(c.people,
