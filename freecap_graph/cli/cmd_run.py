@@ -20,6 +20,10 @@ def register(sub) -> None:
     p.add_argument("--frontend", choices=("standin", "learned"), default="standin",
                    help="learned: LiDAR people tracked in the raw scans and posed by the "
                         "learned LiDAR network (the session's lidar_people are ignored)")
+    p.add_argument("--windows", action="store_true",
+                   help="SESSION is a folder of window sessions (w000, w001, ...: "
+                        "'freecap simulate --window-s'); solve each, stitch by track id "
+                        "(offline only; memory flat in session length)")
     p.add_argument("--workers", type=int, default=1,
                    help="offline: solve the chunks of a long session (see 'chunking' in the "
                         "pipeline config) on a local Dask cluster of this many processes")
@@ -45,6 +49,31 @@ def _chunk_map(args):
         yield client_map(client)
 
 
+def _run_windows(args, params) -> int:
+    from freecap_graph.io.errors import InputError
+    from freecap_graph.io.session import read_session
+    from freecap_graph.pipeline.outputs import write_windows_result
+    from freecap_graph.pipeline.windows import run_windows
+
+    if args.mode != "offline" or args.oracle or args.uncertainty or args.frontend != "standin":
+        raise InputError(args.session, "--windows", "windows run offline with the stand-in "
+                         "front-end only (no --mode online, --oracle, --uncertainty, --frontend)")
+    from pathlib import Path
+
+    dirs = sorted(d for d in Path(args.session).glob("w[0-9][0-9][0-9]") if d.is_dir())
+    if not dirs:
+        raise InputError(args.session, "windows", "no window folders w000, w001, ... inside")
+    log = logging.getLogger("freecap.run")
+    with _chunk_map(args) as map_fn:
+        stitched, results = run_windows((read_session(d) for d in dirs), params, map_fn)
+    if results:
+        log.info("%d windows, %d tracks; MPJPE PS %.1f mm, PST %.1f mm", len(results),
+                 len(stitched.tracks), stitched.mpjpe_ps_mm, stitched.mpjpe_pst_mm)
+    log.info("wrote %s", write_windows_result(stitched, results, args.out,
+                                              Path(args.session).name))
+    return 0
+
+
 def run(args) -> int:
     from tqdm import tqdm
 
@@ -58,6 +87,8 @@ def run(args) -> int:
     import dataclasses
 
     params = load_pipeline_params(args.config)
+    if args.windows:
+        return _run_windows(args, params)
     if args.uncertainty:
         params = dataclasses.replace(params, uncertainty=True)
     from freecap_graph.pipeline.frontends import apply_frontend

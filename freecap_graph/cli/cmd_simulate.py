@@ -24,6 +24,10 @@ def register(sub) -> None:
     p.add_argument("--frames", type=int, help="override lidar.frames (sweeps)")
     p.add_argument("--render", action="store_true",
                    help="also write preview images cameras/<id>/frames/%%06d.png")
+    p.add_argument("--window-s", type=float, default=None,
+                   help="write a long session as overlapping windows OUT/w000, w001, ... "
+                        "(each a session; no raw scans), for 'freecap run OUT --windows'")
+    p.add_argument("--overlap-s", type=float, default=5.0, help="window overlap (s)")
     p.add_argument("--seed", type=int, required=True, help="random seed")
     p.add_argument("--out", required=True, help="output session folder")
     p.set_defaults(func=run)
@@ -65,6 +69,8 @@ def run(args) -> int:
         persons=args.persons, cameras=args.cameras, frames=args.frames)
     model = load_body_model("anny24")
     motions = [load_motion(m, model, params.people.motion_rate_hz) for m in args.motion]
+    if args.window_s is not None:
+        return _run_windows(args, params, model, motions)
     with tqdm(total=1, desc="scene", leave=False, disable=getattr(args, "quiet", False)) as bar:
         current = ["scene"]
 
@@ -89,4 +95,31 @@ def run(args) -> int:
     print(summarize(result.session).format())
     print("stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.stage_times_s.items()))
     print(f"wrote {out}")
+    return 0
+
+
+def _run_windows(args, params, model, motions) -> int:
+    import dataclasses
+
+    from tqdm import tqdm
+
+    from freecap_graph.io.errors import InputError
+    from freecap_graph.io.session import write_session
+    from freecap_graph.sim.simulate import simulate_windows
+
+    if args.render:
+        raise InputError("--render", "--window-s", "windows are written without preview images")
+    params = dataclasses.replace(params, lidar=dataclasses.replace(params.lidar,
+                                                                   save_points="none"))
+    out = Path(args.out)
+    n = 0
+    step = max(args.window_s - args.overlap_s, 1e-9)
+    total = max(1, round((params.duration_s - args.overlap_s) / step + 0.499))
+    with tqdm(total=total, desc="windows", disable=getattr(args, "quiet", False)) as bar:
+        for w in simulate_windows(params, args.seed, args.window_s, args.overlap_s,
+                                  motions=motions, model=model):
+            write_session(w, out / f"w{n:03d}")
+            n += 1
+            bar.update(1)
+    logger.info("wrote %d windows to %s", n, out)
     return 0

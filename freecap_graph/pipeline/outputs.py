@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from freecap_graph.core.types import CameraTrajectory
 from freecap_graph.io.atomic import atomic_savez, atomic_write_text
 
 RESULT_MANIFEST = "result.json"
@@ -144,3 +143,42 @@ def report_markdown(rep: dict) -> str:
     for k, v in rep.get("timings_s", {}).items():
         lines.append(f"| {k} | {v:.2f} |")
     return "\n".join(lines) + "\n"
+
+
+def write_windows_result(stitched, results, out_dir: str | Path, name: str = "windows") -> Path:
+    """A stitched long-session result (``pipeline.windows``): per track
+    ``people/track_<id>/joints.npz`` (``timestamps_s`` (n,), ``joints_w`` (n, 24, 3) over
+    the track's own span, ``valid`` (n,)), per camera ``cameras/<id>.tum`` (valid poses on
+    the LiDAR grid), and ``report.json`` / ``report.md`` (MPJPE over each window's owned
+    frames, per-window timings); ``result.json`` lists the files and is written last."""
+    out = Path(out_dir)
+    files = []
+    for tid, (a, J) in sorted(stitched.tracks.items()):
+        rel = f"people/track_{int(tid)}/joints.npz"
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        atomic_savez(out / rel, timestamps_s=stitched.timestamps_s[a:a + len(J)],
+                     joints_w=J, valid=np.isfinite(J).all((-1, -2)))
+        files.append(rel)
+    for cid, T in sorted(stitched.camera_wTc.items()):
+        rel = f"cameras/{cid}.tum"
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / rel, tum_lines(stitched.timestamps_s, T, stitched.camera_valid[cid]))
+        files.append(rel)
+    totals: dict[str, float] = {}
+    for r in results:
+        for k, v in r.timings_s.items():
+            totals[k] = totals.get(k, 0.0) + float(v)
+    rep = {"session": name, "mode": "offline, windows", "windows": len(results),
+           "window_names": [r.name for r in results], "timings_s": totals,
+           "window_timings_s": [r.timings_s for r in results],
+           "graph_stats": {"tracks": len(stitched.tracks)}}
+    if np.isfinite(stitched.mpjpe_ps_mm):
+        rep["metrics"] = {"joints": {"mpjpe_ps_mm": stitched.mpjpe_ps_mm,
+                                     "mpjpe_pst_mm": stitched.mpjpe_pst_mm,
+                                     "coverage": stitched.coverage}}
+    atomic_write_text(out / "report.json", json.dumps(_jsonable(rep), indent=2))
+    atomic_write_text(out / "report.md", report_markdown(rep))
+    files += ["report.json", "report.md"]
+    atomic_write_text(out / "result.json", json.dumps({"mode": "offline_windows", "files": files},
+                                                      indent=2))
+    return out

@@ -95,3 +95,44 @@ def test_windowed_solve_is_close_to_the_whole_solve_and_executor_independent(sma
         ok = np.isfinite(F).all((1, 2)) & np.isfinite(J).all((1, 2))
         d.append(np.linalg.norm(F[ok] - J[ok], axis=-1).ravel())
     assert np.median(np.concatenate(d)) < 0.03
+
+
+def _cli(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "freecap_graph.cli.main", "-q", *args],
+                          capture_output=True, text=True)
+
+
+def test_cli_writes_windows_and_runs_them(tmp_path):
+    import json
+
+    sess, out = tmp_path / "long", tmp_path / "res"
+    r = _cli("simulate", "--scene", "humanm3_like", "--persons", "3", "--cameras", "2",
+             "--frames", "100", "--window-s", "5", "--overlap-s", "1.5", "--seed", "3",
+             "--out", str(sess))
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in sess.iterdir()) == ["w000", "w001", "w002"]
+    outs = {}
+    for workers in ("1", "2"):
+        o = tmp_path / f"res{workers}"
+        r = _cli("run", str(sess), "--windows", "--workers", workers, "--out", str(o))
+        assert r.returncode == 0, r.stderr
+        files = json.loads((o / "result.json").read_text())["files"]
+        assert all((o / f).is_file() for f in files)
+        rep = json.loads((o / "report.json").read_text())
+        assert rep["windows"] == 3 and 0 < rep["metrics"]["joints"]["mpjpe_ps_mm"] < 150
+        tracks = sorted(f for f in files if f.startswith("people/"))
+        z = np.load(o / tracks[0])
+        assert z["joints_w"].shape == (len(z["timestamps_s"]), 24, 3)
+        assert np.all(np.diff(z["timestamps_s"]) > 0) and z["valid"].any()
+        outs[workers] = {f: np.load(o / f)["joints_w"] for f in tracks}
+    assert outs["1"].keys() == outs["2"].keys()
+    for f in outs["1"]:
+        np.testing.assert_array_equal(outs["1"][f], outs["2"][f])
+    # user mistakes: no windows inside, or an option windows do not support
+    r = _cli("run", str(tmp_path), "--windows", "--out", str(out))
+    assert r.returncode == 2 and "no window folders" in r.stderr and "Traceback" not in r.stderr
+    r = _cli("run", str(sess), "--windows", "--mode", "online", "--out", str(out))
+    assert r.returncode == 2 and "--windows" in r.stderr
