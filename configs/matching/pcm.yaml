@@ -54,7 +54,7 @@ rejection:
   stride_frames: 1             # first rejection pass and completion on every frame
 streaming:
   recheck_every_frames: 150     # periodic re-check (camera frames: 5 s) ...
-  recheck_unmatched_frames: 30  # ... every 1 s while a camera track in view is unmatched
+  recheck_unmatched_frames: 30  # an unpartnered camera track in view is re-checked once, after 1 s
   degrade_m: 0.45
   degrade_frames: 5
   min_recheck_gap_frames: 10   # at most one online re-check per 10 frames

@@ -283,12 +283,12 @@ class StreamingParams:
 
     Attributes:
         recheck_every_frames: re-decide the associations at least this often ...
-        recheck_unmatched_frames: ... or this often while a camera track in view has no
-            LiDAR partner (evidence for it is still accumulating).
+        recheck_unmatched_frames: ... and once for each camera track in view without a
+            LiDAR partner, when it has been seen for this many frames.
         degrade_m: an associated pair whose reprojection error (metres at depth) stays
             above this ...
         degrade_frames: ... for this many consecutive frames triggers a re-check (so does
-            an associated track absent that long, or a new track id).
+            an associated camera track in view without its LiDAR track that long).
         min_recheck_gap_frames: at most one re-check per this many frames.
         recheck_window_frames: an online re-check decides on this many recent frames.
     """

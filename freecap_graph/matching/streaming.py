@@ -15,13 +15,17 @@ live consumer: they feed OptMatch but get no decision and no pose (``valid`` Fal
 
 Associations are re-decided (the decision of ``pcm.py``, with per-frame poses cached) when
 
-- a track id appears that has not been seen before (a new person, or an id switch),
-- an associated track has been absent for ``streaming.degrade_frames`` frames,
+- a camera track in view without a partner has been seen for
+  ``streaming.recheck_unmatched_frames`` frames (a new person, an id switch, a re-entry
+  under a new id; once per track: a track a decision left unmatched then waits for the
+  regular re-check),
+- an associated camera track has been in view without its LiDAR track for
+  ``streaming.degrade_frames`` frames (a LiDAR-side break; a camera track out of view
+  triggers nothing),
 - an associated pair's reprojection error has stayed above ``streaming.degrade_m`` for
   ``streaming.degrade_frames`` frames (its cost degraded; both once per episode: a pair
   that stays absent or bad does not trigger again until it has been back), or
-- ``streaming.recheck_every_frames`` frames have passed since the last decision
-  (``streaming.recheck_unmatched_frames`` while a camera track in view is unmatched),
+- ``streaming.recheck_every_frames`` frames have passed since the last decision,
 
 but at most once every ``streaming.min_recheck_gap_frames`` frames. An online re-check
 decides on the last ``streaming.recheck_window_frames`` frames only (with the body-pose
@@ -151,8 +155,13 @@ class StreamingPCM:
         self._pairs: list[tuple[int, int]] = []
         self._seen_l: set[int] = set()
         self._seen_c: set[int] = set()
+        self._tried_unmatched: set[int] = set()
+        self._cam_frames: dict[int, int] = {}
         self._since_check = 0
         self._due = True
+        self._due_reason = "start"
+        #: decisions taken online, by what made them due (for stream statistics)
+        self.decisions: dict[str, int] = {}
         self._absent: dict[tuple[int, int], int] = {}
         self._bad: dict[tuple[int, int], int] = {}
         self._finished = False
@@ -268,6 +277,7 @@ class StreamingPCM:
         # decision is taken once, on the newest frames
         out = [self._backlog(f) for f in frames[:-gap]]
         self._due = True
+        self._due_reason = self._due_reason or "backlog"
         self._since_check = max(self._since_check, gap)
         return out + [self._online(f) for f in frames[-gap:]]
 
@@ -276,7 +286,10 @@ class StreamingPCM:
         if core.optmatch_due(f):
             core.run_optmatch(f)
         self._seen_l |= set(core.lidar_presence.per_frame[f].tolist())
-        self._seen_c |= set(core.camera_presence.per_frame[f].tolist())
+        cset = set(core.camera_presence.per_frame[f].tolist())
+        self._seen_c |= cset
+        for c in cset:
+            self._cam_frames[c] = self._cam_frames.get(c, 0) + 1
         self._since_check += 1
         return FrameUpdate(f, float(core.frame_time(f)), np.full((4, 4), np.nan), False,
                            float("nan"), self._assoc, False)
@@ -300,34 +313,56 @@ class StreamingPCM:
             core.run_optmatch(f)
         lset = set(core.lidar_presence.per_frame[f].tolist())
         cset = set(core.camera_presence.per_frame[f].tolist())
-        if (lset - self._seen_l) or (cset - self._seen_c):
-            self._due = True                     # a track id appeared (new person / id switch)
         self._seen_l |= lset
         self._seen_c |= cset
+        for c in cset:
+            self._cam_frames[c] = self._cam_frames.get(c, 0) + 1
         self._since_check += 1
-        unmatched = bool(cset - {c for _, c in self._pairs})
-        if self._since_check >= (sp.recheck_unmatched_frames if unmatched
-                                 else sp.recheck_every_frames):
+        # A camera track in view without a partner is re-checked once it has been seen for
+        # recheck_unmatched_frames frames (a new person, an id switch, a re-entry under a
+        # new id) and only once: later it waits for the regular re-check. (Deciding on
+        # every new id at once, and every second while any track was unmatched, took about
+        # half of the stream's time in crowds.)
+        ready = {c for c in cset - {c for _, c in self._pairs} - self._tried_unmatched
+                 if self._cam_frames[c] >= sp.recheck_unmatched_frames}
+        if ready and self._since_check >= sp.min_recheck_gap_frames:
             self._due = True
+            self._due_reason = self._due_reason or "unmatched"
+        elif self._since_check >= sp.recheck_every_frames:
+            self._due = True
+            self._due_reason = self._due_reason or "periodic"
         rec = core.frame_pose(f, self._pairs)
         errs = {}
         if rec is not None:
             for pr, e in zip(rec[0], rec[1][5]):
                 errs[pr] = e
         for pr in self._pairs:
-            present = pr[0] in lset and pr[1] in cset
-            self._absent[pr] = 0 if present else self._absent.get(pr, 0) + 1
+            cam_in = pr[1] in cset
+            present = cam_in and pr[0] in lset
+            # "absent" counts frames where the camera track is in view without its LiDAR
+            # partner (a LiDAR-side break: the camera track needs a new partner); a camera
+            # track out of view changes nothing (it comes back under its id, or as a new
+            # track), and re-deciding then was most of the online decisions' cost
+            if present:
+                self._absent[pr] = 0
+            elif cam_in:
+                self._absent[pr] = self._absent.get(pr, 0) + 1
             e = errs.get(pr, np.nan)
             self._bad[pr] = self._bad.get(pr, 0) + 1 if (present and not e <= sp.degrade_m) \
                 else 0
             # once per episode: a pair that stays absent or bad does not re-trigger
-            if self._absent[pr] == sp.degrade_frames or self._bad[pr] == sp.degrade_frames:
+            if self._absent.get(pr, 0) == sp.degrade_frames or self._bad[pr] == sp.degrade_frames:
                 self._due = True
+                self._due_reason = self._due_reason or (
+                    "absent" if self._absent.get(pr, 0) == sp.degrade_frames else "degraded")
         trigger = self._due and self._since_check >= sp.min_recheck_gap_frames
         if trigger:
             d = core.decide(range(max(0, f + 1 - sp.recheck_window_frames), f + 1))
             self._assoc = core.associations(d)
             self._due = False
+            why = self._due_reason or "?"
+            self.decisions[why] = self.decisions.get(why, 0) + 1
+            self._due_reason = ""
             new_pairs = [(a.lidar_track, a.camera_track) for a in self._assoc]
             if new_pairs != self._pairs:
                 logger.debug("%s frame %d: associations %s -> %s", core.camera_id, f,
@@ -337,6 +372,8 @@ class StreamingPCM:
             self._bad = {pr: n for pr, n in self._bad.items() if pr in kept}
             self._pairs = new_pairs
             self._since_check = 0
+            self._tried_unmatched |= {c for c in cset - {c for _, c in new_pairs}
+                                      if self._cam_frames[c] >= sp.recheck_unmatched_frames}
             rec = core.frame_pose(f, self._pairs)
         t = float(core.frame_time(f))
         if rec is None or rec[1][0] != 0:

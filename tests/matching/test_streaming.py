@@ -102,8 +102,12 @@ def test_streaming_rechecks_on_id_switch():
     assert {(lid, old_id), (lid, 99)} <= rb.pairs()           # both fragments matched
     s, updates = _stream(sc, PARAMS, 2)
     _assert_same(rb, s.finish())
-    gap = PARAMS.streaming.min_recheck_gap_frames
-    assert any(u.rechecked for u in updates[90:91 + gap])     # the new id triggers a re-check
+    # the new id, unpartnered, triggers a re-check once it has been seen for
+    # recheck_unmatched_frames frames (not at once: one frame says little)
+    sp = PARAMS.streaming
+    first = 90 + sp.recheck_unmatched_frames - 1
+    assert not any(u.rechecked for u in updates[91:first])
+    assert any(u.rechecked for u in updates[first:first + sp.min_recheck_gap_frames + 1])
     later = [u for u in updates[90:] if (lid, 99) in
              {(a.lidar_track, a.camera_track) for a in u.associations}]
     assert later and later[0].frame_index <= 90 + PARAMS.streaming.recheck_every_frames
