@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from freecap_graph.core.types import (
-    CameraIntrinsics, CameraPeople, CameraStream, GroundTruth, LidarPeople, LidarScans,
-    Session, SmplParams,
+    CameraIntrinsics,
+    CameraPeople,
+    CameraStream,
+    GroundTruth,
+    LidarPeople,
+    LidarScans,
+    Session,
+    SmplParams,
 )
 
 

@@ -187,7 +187,7 @@ def sim_cases(model, seeds: Sequence[int], persons: int, frames: int, noise_sigm
 
 def _longest_run(ok: np.ndarray) -> slice:
     """The longest run of True in a (F,) bool array (empty slice if none)."""
-    best, start, cur = (0, 0), None, 0
+    best, start = (0, 0), None
     for f, v in enumerate(np.append(ok, False)):
         if v and start is None:
             start = f

@@ -23,15 +23,19 @@ def register(sub) -> None:
 def run(args) -> int:
     from tqdm import tqdm
 
+    from freecap_graph.core.types import JointEstimates
     from freecap_graph.evaluation.session_eval import evaluate_result
     from freecap_graph.graph.offline import solve_offline
     from freecap_graph.io.atomic import atomic_write_text
     from freecap_graph.io.session import read_session, write_session
     from freecap_graph.pipeline.outputs import write_result
     from freecap_graph.pipeline.stages import (
-        PipelineParams, PipelineResult, make_problem, run_matching, run_pipeline,
+        PipelineParams,
+        PipelineResult,
+        make_problem,
+        run_matching,
+        run_pipeline,
     )
-    from freecap_graph.core.types import JointEstimates
     from freecap_graph.sim.params import load_scene_params
     from freecap_graph.sim.simulate import simulate
 

@@ -89,7 +89,7 @@ class CameraIntrinsics:
         return float(self.K[1, 2])
 
     @staticmethod
-    def from_fov(width_px: int, height_px: int, hfov_deg: float) -> "CameraIntrinsics":
+    def from_fov(width_px: int, height_px: int, hfov_deg: float) -> CameraIntrinsics:
         f = 0.5 * width_px / np.tan(np.deg2rad(hfov_deg) / 2)
         K = np.array([[f, 0, width_px / 2], [0, f, height_px / 2], [0, 0, 1]], dtype=np.float64)
         return CameraIntrinsics(K, np.zeros(5), int(width_px), int(height_px))
@@ -128,7 +128,7 @@ class LidarScans:
     def num_frames(self) -> int:
         return len(self.timestamps_s)
 
-    def frame(self, f: int) -> "LidarFrame":
+    def frame(self, f: int) -> LidarFrame:
         s, e = int(self.offsets[f]), int(self.offsets[f + 1])
         return LidarFrame(float(self.timestamps_s[f]), self.points_w[s:e], self.labels[s:e])
 

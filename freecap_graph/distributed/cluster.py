@@ -66,7 +66,7 @@ def check_scheduler(address: str, connect_timeout_s: float = 5.0) -> None:
         raise SchedulerUnreachable(address, "--scheduler",
                                    f"no Dask scheduler answered within {connect_timeout_s:g} s"
                                    ) from None
-    except Exception as e:  # noqa: BLE001  (refused, bad address, not Dask's protocol, ...)
+    except Exception as e:
         reason = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise SchedulerUnreachable(address, "--scheduler",
                                    f"no Dask scheduler reachable ({reason})") from None

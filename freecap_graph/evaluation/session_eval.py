@@ -68,7 +68,7 @@ def evaluate_joints(est: JointEstimates, gt: GroundTruth, dt_s: float) -> JointR
         if trip.any():
             ae = (e[2:] - 2 * e[1:-1] + e[:-2]) - (g[2:] - 2 * g[1:-1] + g[:-2])
             acc.append(np.linalg.norm(ae[trip], axis=-1).mean(-1) / dt_s ** 2)
-    cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)  # noqa: E731
+    cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return JointReport(float(np.mean(cat(ps)) * 1e3) if ps else float("nan"),

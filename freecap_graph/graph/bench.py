@@ -19,8 +19,14 @@ from freecap_graph.evaluation.session_eval import evaluate_camera, evaluate_join
 from freecap_graph.graph.baselines import fuse_per_frame
 from freecap_graph.graph.offline import solve_offline
 from freecap_graph.pipeline.stages import (
-    PipelineParams, _trajectories, make_problem, oracle_inputs, oracle_params, run_matching,
-    run_pipeline, solve,
+    PipelineParams,
+    _trajectories,
+    make_problem,
+    oracle_inputs,
+    oracle_params,
+    run_matching,
+    run_pipeline,
+    solve,
 )
 
 log = logging.getLogger(__name__)

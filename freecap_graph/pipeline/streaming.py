@@ -22,7 +22,13 @@ from freecap_graph.core.types import LidarPeople, Session
 from freecap_graph.graph.params import GraphParams
 from freecap_graph.graph.timing import interpolate_keypoints
 from freecap_graph.smoothing.online import (
-    CameraObs, FrameInput, LidarObs, OnlineEstimator, OnlineParams, OnlineResult, StepOutput,
+    CameraObs,
+    FrameInput,
+    LidarObs,
+    OnlineEstimator,
+    OnlineParams,
+    OnlineResult,
+    StepOutput,
 )
 
 

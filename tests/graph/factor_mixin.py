@@ -55,7 +55,7 @@ class FactorTestMixin:
         for key in f.keys():
             x = value_of(v, key)
             d = 6 if isinstance(x, gtsam.Pose3) else len(x)
-            H = numericalDerivative11(lambda xx: self._whitened(f, with_value(v, key, xx)), x)
+            H = numericalDerivative11(lambda xx, key=key: self._whitened(f, with_value(v, key, xx)), x)
             np.testing.assert_allclose(A[:, col:col + d], H, rtol=self.rtol, atol=self.atol * 10)
             col += d
         assert col == A.shape[1]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 
 from freecap_graph.graph.offline import solve_offline
 from freecap_graph.graph.params import CameraPrior, CameraSmoothness, GraphParams, SolverParams

@@ -9,7 +9,11 @@ import pytest
 
 from freecap_graph.graph.offline import solve_offline
 from freecap_graph.smoothing.online import (
-    CameraObs, FrameInput, OnlineEstimator, OnlineParams, frames_from_problem, run_online,
+    FrameInput,
+    OnlineEstimator,
+    OnlineParams,
+    frames_from_problem,
+    run_online,
 )
 from tests.graph.synthetic import make_scene, synthetic_params
 
