@@ -71,10 +71,9 @@ def main(argv=None) -> int:
     if args.cmu:
         import dataclasses
 
-        from freecap_graph.body.motion import retarget_bvh
+        from freecap_graph.body.motion import retarget_bvh_folder
 
-        clips = [retarget_bvh(p, model=model, fps=30.0).motion
-                 for p in sorted(Path(args.cmu).glob("*.bvh"))]
+        clips = retarget_bvh_folder(args.cmu, model, 30.0)
         runs += [("cmu", seed, clips) for seed in args.seeds]
     for scene, seed, clips in runs:
         base = load_scene_params("humanm3_like" if scene == "cmu" else scene)

@@ -1311,3 +1311,11 @@ def save_amass_npz(path: str | os.PathLike, motion: Motion, *,
     if motion.beta is not None:
         arrays["betas"] = motion.beta
     atomic_savez(path, **arrays)
+
+
+def retarget_bvh_folder(folder, model: BodyModel | None = None, fps: float = 30.0) -> list:
+    """Every ``*.bvh`` in ``folder`` (sorted by name), retargeted to ``model`` at ``fps``."""
+    from pathlib import Path
+
+    return [retarget_bvh(p, model=model, fps=fps).motion
+            for p in sorted(Path(folder).glob("*.bvh"))]

@@ -18,14 +18,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file
-
 from freecap_graph.body.model import BodyModel
 from freecap_graph.body.solver import CheckpointError
 from learned.lidar_pose.net import NUM_FRAME_FEATURES, NUM_MOTION_FEATURES, LidarPoseNet, NetConfig
-from learned.smpl_solver.checkpoint import model_fingerprint, read_metadata, save_net
+from learned.smpl_solver.checkpoint import (
+    load_weights,
+    model_fingerprint,
+    read_metadata,
+    save_net,
+)
 
 FORMAT = "freecap.lidar_pose"
 VERSION = "1"
@@ -119,14 +120,7 @@ def load_checkpoint(path: str | Path, model: BodyModel | str = "anny24"
         if str(val) != meta.get(key):
             raise CheckpointError(f"{path}: {key!r} metadata {meta.get(key)!r} disagrees with "
                                   f"the architecture ({val})")
-    net = LidarPoseNet(cfg)
-    try:
-        state = load_file(str(path))
-        net.load_state_dict({k: v.to(torch.float32) for k, v in state.items()}, strict=True)
-    except (RuntimeError, SafetensorError) as e:
-        raise CheckpointError(f"{path}: tensors do not fit the architecture in its "
-                              f"metadata ({str(e).splitlines()[0]})") from None
-    net.eval()
+    net = load_weights(path, LidarPoseNet(cfg))
     out: dict = dict(meta)
     out.update(net=cfg.to_dict(), training=json.loads(meta.get("training", "{}")),
                rate_hz=rate_hz, min_points=min_points, sigma_ref_m=sigma_ref_m)

@@ -263,10 +263,9 @@ def make_dataset(cfg: GenConfig, cache_dir: Path | None = DEFAULT_CACHE_DIR) -> 
     model = load_body_model("anny24")
     cmu = []
     if cfg.cmu_dir:
-        from freecap_graph.body.motion import retarget_bvh
+        from freecap_graph.body.motion import retarget_bvh_folder
 
-        for p in sorted(Path(cfg.cmu_dir).glob("*.bvh")):
-            cmu.append(retarget_bvh(p, model=model, fps=30.0).motion)
+        cmu = retarget_bvh_folder(cfg.cmu_dir, model, 30.0)
         logger.info("%d CMU clips from %s", len(cmu), cfg.cmu_dir)
     t0 = time.perf_counter()
     parts = []

@@ -13,15 +13,16 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file
-
 from freecap_graph.body.model import BodyModel
 from freecap_graph.body.solver import CheckpointError
 from learned.lifter.data import MIN_KEYPOINTS, NUM_FEATURES
 from learned.lifter.net import LifterNet, NetConfig
-from learned.smpl_solver.checkpoint import model_fingerprint, read_metadata, save_net
+from learned.smpl_solver.checkpoint import (
+    load_weights,
+    model_fingerprint,
+    read_metadata,
+    save_net,
+)
 
 FORMAT = "freecap.lifter"
 VERSION = "1"
@@ -61,14 +62,7 @@ def load_checkpoint(path: str | Path) -> tuple[LifterNet, dict]:
         cfg = NetConfig.from_dict(json.loads(meta["net"]))
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: bad metadata ({e})") from None
-    net = LifterNet(cfg)
-    try:
-        state = load_file(str(path))
-        net.load_state_dict({k: v.to(torch.float32) for k, v in state.items()}, strict=True)
-    except (RuntimeError, SafetensorError) as e:
-        raise CheckpointError(f"{path}: tensors do not fit the architecture in its "
-                              f"metadata ({str(e).splitlines()[0]})") from None
-    net.eval()
+    net = load_weights(path, LifterNet(cfg))
     out: dict = dict(meta)
     out.update(net=cfg.to_dict(), training=json.loads(meta.get("training", "{}")))
     return net, out

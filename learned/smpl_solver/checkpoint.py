@@ -58,6 +58,18 @@ def save_net(path: str | Path, net: torch.nn.Module, meta: dict[str, str]) -> No
     save_file(tensors, str(path), metadata=meta)
 
 
+def load_weights(path: str | Path, net: torch.nn.Module) -> torch.nn.Module:
+    """Load ``path``'s tensors into ``net`` (strict), set eval mode; CheckpointError if they
+    do not fit the architecture."""
+    try:
+        state = load_file(str(path))
+        net.load_state_dict({k: v.to(torch.float32) for k, v in state.items()}, strict=True)
+    except (RuntimeError, SafetensorError) as e:
+        raise CheckpointError(f"{path}: tensors do not fit the architecture in its "
+                              f"metadata ({str(e).splitlines()[0]})") from None
+    return net.eval()
+
+
 def read_metadata(path: str | Path) -> dict[str, str]:
     """The metadata of a checkpoint (CheckpointError if unreadable)."""
     from safetensors import safe_open
@@ -116,14 +128,7 @@ def load_checkpoint(path: str | Path, model: BodyModel) -> tuple[SmplRegressorNe
     if str(cfg.window) != meta.get("window"):
         raise CheckpointError(f"{path}: 'window' metadata {meta.get('window')!r} disagrees "
                               f"with the architecture ({cfg.window})")
-    net = SmplRegressorNet(cfg)
-    try:
-        state = load_file(str(path))
-        net.load_state_dict({k: v.to(torch.float32) for k, v in state.items()}, strict=True)
-    except (RuntimeError, SafetensorError) as e:
-        raise CheckpointError(f"{path}: tensors do not fit the architecture in its "
-                              f"metadata ({str(e).splitlines()[0]})") from None
-    net.eval()
+    net = load_weights(path, SmplRegressorNet(cfg))
     out = dict(meta)
     out["net"] = cfg.to_dict()
     out["training"] = json.loads(meta.get("training", "{}"))
