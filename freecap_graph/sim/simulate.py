@@ -199,18 +199,23 @@ def simulate_windows(params: SceneParams, seed: int, window_s: float, overlap_s:
             wTc[c.camera_id], ctimes[c.camera_id] = c.wTc[a:b], c.times_s[a:b]
             ctp[c.camera_id] = tp
         sl = slice(f0, f1)
-        gt = GroundTruth(
-            person_ids=np.arange(len(scene.people), dtype=np.int64),
-            joints_w=ltruth.joints_w[:, sl],
-            smpl=tuple(SmplParams(ltruth.theta_w[p, sl], person.beta.copy(),
-                                  ltruth.trans_w[p, sl], _BODY_MODEL)
-                       for p, person in enumerate(scene.people)),
-            camera_wTc=wTc, camera_times_s=ctimes, lidar_track_person=lres.track_person,
-            camera_track_person=ctp, point_person_ids=None)
+        gt = _ground_truth(scene, ltruth, sl, wTc, ctimes, lres.track_person, ctp, None)
         yield Session(f"{params.name}_w{w:03d}", rate, lres.people, tuple(streams),
                       None, gt)
         if f1 >= F:
             break
+
+
+def _ground_truth(scene, ltruth, sl: slice, wTc: dict, ctimes: dict, lidar_track_person,
+                  camera_track_person: dict, point_person_ids) -> GroundTruth:
+    """Ground truth over LiDAR frames ``sl`` (camera arrays already cut to match)."""
+    return GroundTruth(
+        person_ids=np.arange(len(scene.people), dtype=np.int64),
+        joints_w=ltruth.joints_w[:, sl],
+        smpl=tuple(SmplParams(ltruth.theta_w[p, sl], person.beta.copy(), ltruth.trans_w[p, sl],
+                              _BODY_MODEL) for p, person in enumerate(scene.people)),
+        camera_wTc=wTc, camera_times_s=ctimes, lidar_track_person=lidar_track_person,
+        camera_track_person=camera_track_person, point_person_ids=point_person_ids)
 
 
 def _finish(params, scene, cams, ltruth, ctruth, lres, cres, sweeps, lidar_times, times
@@ -218,16 +223,9 @@ def _finish(params, scene, cams, ltruth, ctruth, lres, cres, sweeps, lidar_times
     """The assemble stage: raw scans, ground truth, the ``Session`` and its statistics."""
     t0 = time.perf_counter()
     scans, point_pids = _assemble_scans(params, sweeps, lres, lidar_times)
-    gt = GroundTruth(
-        person_ids=np.arange(len(scene.people), dtype=np.int64),
-        joints_w=ltruth.joints_w,
-        smpl=tuple(SmplParams(ltruth.theta_w[p], person.beta.copy(), ltruth.trans_w[p],
-                              _BODY_MODEL) for p, person in enumerate(scene.people)),
-        camera_wTc={c.camera_id: c.wTc for c in cams},
-        camera_times_s={c.camera_id: c.times_s for c in cams},
-        lidar_track_person=lres.track_person,
-        camera_track_person={cid: r[1] for cid, r in cres.items()},
-        point_person_ids=point_pids)
+    gt = _ground_truth(scene, ltruth, slice(None), {c.camera_id: c.wTc for c in cams},
+                       {c.camera_id: c.times_s for c in cams}, lres.track_person,
+                       {cid: r[1] for cid, r in cres.items()}, point_pids)
     streams = tuple(CameraStream(c.camera_id, c.intrinsics, cres[c.camera_id][0], c.rate_hz)
                     for c in cams)
     session = Session(params.name, params.lidar.rate_hz, lres.people, streams, scans, gt)
