@@ -59,3 +59,5 @@ streaming:
   degrade_frames: 5
   min_recheck_gap_frames: 10   # at most one online re-check per 10 frames
   recheck_window_frames: 300   # an online re-check decides on the last 10 s
+  decision_delay_frames: 15    # re-checks run in a forked process, applied 0.5 s later (0: inline)
+  pose_lidar_frames_only: true # online poses only at the camera frames nearest a LiDAR frame

@@ -291,6 +291,15 @@ class StreamingParams:
             an associated camera track in view without its LiDAR track that long).
         min_recheck_gap_frames: at most one re-check per this many frames.
         recheck_window_frames: an online re-check decides on this many recent frames.
+        decision_delay_frames: an online re-check runs in a forked child process while the
+            matcher goes on with the associations in force; its result takes effect this
+            many frames after it was due (deterministic: it never depends on how long the
+            decision took, the matcher waits if it is not back). 0: decide in the calling
+            process and apply at once (also where ``os.fork`` is not available).
+        pose_lidar_frames_only: pose (PnP) only the camera frames nearest to a LiDAR
+            frame, the ones a LiDAR-rate consumer uses (a third of the frames for 30 fps
+            against 10 Hz); the others get associations but no pose. The final decision
+            (``finish``) poses every frame either way.
     """
 
     recheck_every_frames: int = 150
@@ -299,11 +308,16 @@ class StreamingParams:
     degrade_frames: int = 5
     min_recheck_gap_frames: int = 10
     recheck_window_frames: int = 300
+    decision_delay_frames: int = 15
+    pose_lidar_frames_only: bool = True
 
     def __post_init__(self) -> None:
         _positive(self, "recheck_every_frames", "recheck_unmatched_frames", "degrade_m",
                   "degrade_frames",
                   "min_recheck_gap_frames", "recheck_window_frames")
+        if self.decision_delay_frames < 0:
+            raise ValueError("decision_delay_frames: must be >= 0, got "
+                             f"{self.decision_delay_frames}")
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,11 @@ Associations are re-decided (the decision of ``pcm.py``, with per-frame poses ca
 but at most once every ``streaming.min_recheck_gap_frames`` frames. An online re-check
 decides on the last ``streaming.recheck_window_frames`` frames only (with the body-pose
 similarities and OptMatch votes of all frames), so its cost does not grow with the session.
+It runs in a forked child process (a copy-on-write snapshot of the matcher) and takes
+effect ``streaming.decision_delay_frames`` frames after it was due, so a ~0.2 s decision is
+off the per-frame path; the delay is fixed, so the stream's output never depends on how
+long a decision took. Online poses are solved only for the camera frames nearest to a LiDAR
+frame (``streaming.pose_lidar_frames_only``): those are what a LiDAR-rate consumer uses.
 
 OptMatch runs on its frames as they arrive, so its votes are always current. At
 :meth:`StreamingPCM.finish` the decision is taken on all frames: the result equals
@@ -39,7 +44,10 @@ every processed frame (for that final decision), so memory grows with the sessio
 
 from __future__ import annotations
 
+import bisect
 import logging
+import os
+import pickle
 from dataclasses import dataclass
 
 import numpy as np
@@ -130,6 +138,44 @@ class _LidarBuffer:
                            kp, conf, bp, npts)
 
 
+class _ForkedDecision:
+    """One online re-check running in a forked child (a copy-on-write snapshot of the
+    matcher), so the matcher's per-frame path does not wait for it. ``result`` blocks until
+    the child is done and returns its associations, or None if the child failed."""
+
+    def __init__(self, core: PcmCore, window: range, apply_at: int, reason: str,
+                 cset: set[int]) -> None:
+        self.apply_at, self.reason, self.cset = apply_at, reason, cset
+        r, w = os.pipe()
+        pid = os.fork()
+        if pid == 0:                                   # child: decide, send, leave at once
+            code = 0
+            try:
+                os.close(r)
+                d = core.decide(window)
+                data = pickle.dumps(core.associations(d), protocol=pickle.HIGHEST_PROTOCOL)
+            except BaseException:                      # noqa: BLE001 - reported as None
+                data, code = pickle.dumps(None), 1
+            try:
+                with os.fdopen(w, "wb") as f:
+                    f.write(data)
+            finally:
+                os._exit(code)
+        os.close(w)
+        self.pid, self.fd = pid, r
+
+    def result(self) -> tuple[Association, ...] | None:
+        try:
+            with os.fdopen(self.fd, "rb") as f:
+                data = f.read()
+        finally:
+            os.waitpid(self.pid, 0)
+        try:
+            return pickle.loads(data) if data else None
+        except Exception:                              # noqa: BLE001 - a truncated reply
+            return None
+
+
 class StreamingPCM:
     """Incremental PCM for one camera (see module docstring).
 
@@ -166,6 +212,7 @@ class StreamingPCM:
         self._bad: dict[tuple[int, int], int] = {}
         self._finished = False
         self._offset: OffsetEstimate | None = None
+        self._pending_decision: _ForkedDecision | None = None
 
     # -- input ---------------------------------------------------------------------------
     @property
@@ -207,7 +254,20 @@ class StreamingPCM:
         if not self._finished:
             self._process(final=True)
             self._finished = True
+            self.close()
         return self.core.result()
+
+    def close(self) -> None:
+        """Wait for (and discard) a re-check still running in its child process."""
+        if self._pending_decision is not None:
+            self._pending_decision.result()
+            self._pending_decision = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:                              # noqa: BLE001 - interpreter exit
+            pass
 
     def _check_open(self) -> None:
         if self._finished:
@@ -307,12 +367,53 @@ class StreamingPCM:
         return CameraPeople(np.array([r[0] for r in ready], np.float64), ids.astype(np.int64),
                             kp, self.convention, bp)
 
+    def _can_fork(self) -> bool:
+        return self.params.streaming.decision_delay_frames > 0 and hasattr(os, "fork")
+
+    def _apply(self, assoc: tuple[Association, ...] | None, f: int, cset: set[int]) -> None:
+        """Put a decision's associations in force (``cset``: camera tracks in view when it
+        was taken; None ``assoc``: the decision failed and the old ones stay)."""
+        sp = self.params.streaming
+        if assoc is None:
+            logger.warning("%s frame %d: an online re-check failed; associations kept",
+                           self.core.camera_id, f)
+            return
+        self._assoc = assoc
+        new_pairs = [(a.lidar_track, a.camera_track) for a in assoc]
+        if new_pairs != self._pairs:
+            logger.debug("%s frame %d: associations %s -> %s", self.core.camera_id, f,
+                         self._pairs, new_pairs)
+        kept = set(new_pairs) & set(self._pairs)
+        self._absent = {pr: n for pr, n in self._absent.items() if pr in kept}
+        self._bad = {pr: n for pr, n in self._bad.items() if pr in kept}
+        self._pairs = new_pairs
+        self._tried_unmatched |= {c for c in cset - {c for _, c in new_pairs}
+                                  if self._cam_frames.get(c, 0) >= sp.recheck_unmatched_frames}
+
+    def _is_lidar_frame(self, f: int) -> bool:
+        """Whether camera frame ``f`` is the one nearest to some LiDAR frame (within half a
+        camera period of it, on the LiDAR clock)."""
+        if not self.params.streaming.pose_lidar_frames_only or f == 0:
+            return True
+        core, tl = self.core, self._lidar.times
+        t = core.frame_time(f) + self._offset.offset_s
+        half = 0.5 * (t - core.frame_time(f - 1) - self._offset.offset_s)
+        i = bisect.bisect_left(tl, t)
+        near = min((abs(tl[j] - t) for j in (i - 1, i) if 0 <= j < len(tl)), default=np.inf)
+        return not near > half + 1e-9
+
     def _online(self, f: int) -> FrameUpdate:
         core, sp = self.core, self.params.streaming
         if core.optmatch_due(f):
             core.run_optmatch(f)
         lset = set(core.lidar_presence.per_frame[f].tolist())
         cset = set(core.camera_presence.per_frame[f].tolist())
+        applied = False
+        pend = self._pending_decision
+        if pend is not None and f >= pend.apply_at:
+            self._pending_decision = None
+            self._apply(pend.result(), f, pend.cset)
+            applied, pend = True, None
         self._seen_l |= lset
         self._seen_c |= cset
         for c in cset:
@@ -323,7 +424,9 @@ class StreamingPCM:
         # new id) and only once: later it waits for the regular re-check. (Deciding on
         # every new id at once, and every second while any track was unmatched, took about
         # half of the stream's time in crowds.)
-        ready = {c for c in cset - {c for _, c in self._pairs} - self._tried_unmatched
+        # (tracks a pending re-check was taken with are covered by it)
+        covered = self._tried_unmatched if pend is None else self._tried_unmatched | pend.cset
+        ready = {c for c in cset - {c for _, c in self._pairs} - covered
                  if self._cam_frames[c] >= sp.recheck_unmatched_frames}
         if ready and self._since_check >= sp.min_recheck_gap_frames:
             self._due = True
@@ -331,7 +434,8 @@ class StreamingPCM:
         elif self._since_check >= sp.recheck_every_frames:
             self._due = True
             self._due_reason = self._due_reason or "periodic"
-        rec = core.frame_pose(f, self._pairs)
+        posed = self._is_lidar_frame(f)
+        rec = core.frame_pose(f, self._pairs) if posed else None
         errs = {}
         if rec is not None:
             for pr, e in zip(rec[0], rec[1][5]):
@@ -347,39 +451,36 @@ class StreamingPCM:
                 self._absent[pr] = 0
             elif cam_in:
                 self._absent[pr] = self._absent.get(pr, 0) + 1
-            e = errs.get(pr, np.nan)
-            self._bad[pr] = self._bad.get(pr, 0) + 1 if (present and not e <= sp.degrade_m) \
-                else 0
+            if posed:                       # errors are known on posed frames only
+                e = errs.get(pr, np.nan)
+                self._bad[pr] = self._bad.get(pr, 0) + 1 \
+                    if (present and not e <= sp.degrade_m) else 0
             # once per episode: a pair that stays absent or bad does not re-trigger
-            if self._absent.get(pr, 0) == sp.degrade_frames or self._bad[pr] == sp.degrade_frames:
+            went_bad = posed and self._bad.get(pr, 0) == sp.degrade_frames
+            if self._absent.get(pr, 0) == sp.degrade_frames or went_bad:
                 self._due = True
                 self._due_reason = self._due_reason or (
                     "absent" if self._absent.get(pr, 0) == sp.degrade_frames else "degraded")
-        trigger = self._due and self._since_check >= sp.min_recheck_gap_frames
+        trigger = self._due and self._since_check >= sp.min_recheck_gap_frames \
+            and self._pending_decision is None
         if trigger:
-            d = core.decide(range(max(0, f + 1 - sp.recheck_window_frames), f + 1))
-            self._assoc = core.associations(d)
-            self._due = False
+            window = range(max(0, f + 1 - sp.recheck_window_frames), f + 1)
             why = self._due_reason or "?"
             self.decisions[why] = self.decisions.get(why, 0) + 1
-            self._due_reason = ""
-            new_pairs = [(a.lidar_track, a.camera_track) for a in self._assoc]
-            if new_pairs != self._pairs:
-                logger.debug("%s frame %d: associations %s -> %s", core.camera_id, f,
-                             self._pairs, new_pairs)
-            kept = set(new_pairs) & set(self._pairs)
-            self._absent = {pr: n for pr, n in self._absent.items() if pr in kept}
-            self._bad = {pr: n for pr, n in self._bad.items() if pr in kept}
-            self._pairs = new_pairs
+            self._due, self._due_reason = False, ""
             self._since_check = 0
-            self._tried_unmatched |= {c for c in cset - {c for _, c in new_pairs}
-                                      if self._cam_frames[c] >= sp.recheck_unmatched_frames}
-            rec = core.frame_pose(f, self._pairs)
+            if self._can_fork():
+                self._pending_decision = _ForkedDecision(
+                    core, window, f + sp.decision_delay_frames, why, set(cset))
+                trigger = False
+            else:
+                self._apply(core.associations(core.decide(window)), f, cset)
+                rec = core.frame_pose(f, self._pairs) if posed else None
         t = float(core.frame_time(f))
         if rec is None or rec[1][0] != 0:
             return FrameUpdate(f, t, np.full((4, 4), np.nan), False, float("nan"), self._assoc,
-                               trigger)
+                               trigger or applied)
         _, R, tt, rms, mean_err, _ = rec[1]
         return FrameUpdate(f, t, cTw_to_wTc(R, tt),
                            bool(mean_err <= self.params.pnp.max_pose_err_m), rms, self._assoc,
-                           trigger)
+                           trigger or applied)

@@ -48,6 +48,16 @@ def _stream(scene, params, seed):
     return s, updates
 
 
+def _posed(s: StreamingPCM, scene, updates):
+    """Those of ``updates`` whose camera frame is the nearest to a LiDAR frame (the frames
+    posed online)."""
+    t_l = scene.lidar.timestamps_s
+    t = scene.camera.people.timestamps_s + s.offset.offset_s
+    half = 0.5 * np.diff(t, prepend=t[0] - 1.0)
+    near = np.min(np.abs(t[:, None] - t_l[None, :]), axis=1) <= half + 1e-9
+    return [u for u in updates if near[u.frame_index]]
+
+
 def _split_track(scene, m: int, at: int, new_id: int):
     """Camera track m changes its id to new_id from frame ``at`` on (an id switch)."""
     cp = scene.camera.people
@@ -111,17 +121,55 @@ def test_streaming_rechecks_on_id_switch():
     later = [u for u in updates[90:] if (lid, 99) in
              {(a.lidar_track, a.camera_track) for a in u.associations}]
     assert later and later[0].frame_index <= 90 + PARAMS.streaming.recheck_every_frames
-    assert np.mean([u.valid for u in updates[100:]]) > 0.9
+    posed = _posed(s, sc, updates[100:])
+    assert 0.25 < len(posed) / len(updates[100:]) < 0.45        # 10 Hz of 30 fps
+    assert np.mean([u.valid for u in posed]) > 0.9
+    others = [u for u in updates[100:] if u not in posed]
+    assert others and not any(u.valid or np.isfinite(u.wTc).any() for u in others)
 
 
 def test_online_updates_before_finish():
     sc = make_scene(3, 4.0, 22)
-    _, updates = _stream(sc, PARAMS, 3)
+    s, updates = _stream(sc, PARAMS, 3)
     # before the end of the stream the online associations already match the truth
     tail = updates[-30:]
     assert all({(a.lidar_track, a.camera_track) for a in u.associations} == sc.gt_pairs
                for u in tail)
-    assert all(u.valid and u.reproj_rms_px < 1.0 for u in tail)
+    posed = _posed(s, sc, tail)
+    assert len(posed) >= 9 and all(u.valid and u.reproj_rms_px < 1.0 for u in posed)
+
+
+def test_every_frame_posed_when_asked():
+    sc = make_scene(3, 4.0, 22)
+    p = dataclasses.replace(PARAMS, streaming=dataclasses.replace(
+        PARAMS.streaming, pose_lidar_frames_only=False))
+    _, updates = _stream(sc, p, 3)
+    assert all(u.valid and u.reproj_rms_px < 1.0 for u in updates[-30:])
+
+
+def _first_recheck(params, scene, seed):
+    s, updates = _stream(scene, params, seed)
+    s.close()
+    return next(u for u in updates if u.rechecked), updates
+
+
+def test_forked_recheck_takes_effect_after_fixed_delay():
+    """A re-check run in a child process gives what an inline one gives, exactly
+    ``decision_delay_frames`` frames later, and the stream is deterministic."""
+    sc = _split_track(make_scene(3, 6.0, 21), 0, at=90, new_id=99)
+    inline = dataclasses.replace(PARAMS, streaming=dataclasses.replace(
+        PARAMS.streaming, decision_delay_frames=0))
+    forked = dataclasses.replace(PARAMS, streaming=dataclasses.replace(
+        PARAMS.streaming, decision_delay_frames=4))
+    u0, _ = _first_recheck(inline, sc, 2)
+    u1, ups1 = _first_recheck(forked, sc, 2)
+    assert u1.frame_index == u0.frame_index + 4
+    assert u1.associations == u0.associations and u0.associations
+    # before the forked result lands, the associations in force are the old ones
+    assert ups1[u1.frame_index - 1].associations != u1.associations
+    _, ups2 = _first_recheck(forked, sc, 2)
+    assert [(u.frame_index, u.associations, u.rechecked) for u in ups1] == \
+        [(u.frame_index, u.associations, u.rechecked) for u in ups2]
 
 
 def test_streaming_rejects_out_of_order_input():
