@@ -83,7 +83,9 @@ def run_online(args) -> int:
     out = run_online_benchmark(args.scene, args.persons, cams, args.frames, seeds, params)
     for c, row in out["by_cameras"].items():
         on, off = row["online"], row["offline"]
-        print(f"{c}: RT x{on['realtime_factor']:.2f}, p50 {on['p50_ms']:.1f} ms, p99 {on['p99_ms']:.1f} ms, "
+        print(f"{c}: RT x{on['realtime_factor']:.2f} (x{on['realtime_factor_with_smpl']:.2f} with SMPL), "
+              f"live p50 {on['p50_ms']:.1f} / p99 {on['p99_ms']:.1f} ms (as fast as possible: "
+              f"{on['asap_p50_ms']:.1f} / {on['asap_p99_ms']:.1f}), "
               f"peak {on['peak_rss_mb']:.0f} MB | MPJPE PS lag-end {on['mpjpe_ps_mm']:.1f} / newest "
               f"{on['mpjpe_ps_newest_mm']:.1f} vs offline {off['mpjpe_ps_mm']:.1f} mm | ATE {on['cam_ate_cm']:.1f} "
               f"vs {off['cam_ate_cm']:.1f} cm")

@@ -175,19 +175,29 @@ def run_online_benchmark(scene: str, persons: int, cameras: list[int], frames: i
             sub = dataclasses.replace(session, cameras=session.cameras[:C])
             rss0 = peak_rss_mb()
             t0 = time.perf_counter()
-            on = run_pipeline(sub, "online", params)
+            fast = dataclasses.replace(params, online=dataclasses.replace(params.online,
+                                                                          replay_speed=0.0))
+            on = run_pipeline(sub, "online", fast)
             wall = time.perf_counter() - t0
+            rss_on = peak_rss_mb()
+            # latency as a live capture sees it: frames arrive at their timestamps
+            live = run_pipeline(sub, "online", dataclasses.replace(
+                fast, run_smpl=False, online=dataclasses.replace(fast.online, replay_speed=1.0)))
             off = run_pipeline(sub, "offline", params)
-            lat = on.latency_ms
+            lat, lat_fast = live.latency_ms, on.latency_ms
             m_on = _joint_metrics(session, on.joints.joints_w, on.joints.track_ids)
             m_new = _joint_metrics(session, on.joints_newest.joints_w, on.joints.track_ids)
             rows.append({
                 "seed": s, "cameras": C,
-                "online": {"realtime_factor": session.duration_s / wall,
+                "online": {"realtime_factor": session.duration_s / on.timings_s["stream_s"],
+                           "realtime_factor_with_smpl": session.duration_s / wall,
                            "p50_ms": float(np.percentile(lat, 50)),
                            "p95_ms": float(np.percentile(lat, 95)),
                            "p99_ms": float(np.percentile(lat, 99)),
-                           "peak_rss_mb": peak_rss_mb(), "rss_before_mb": rss0,
+                           "max_ms": float(np.max(lat)),
+                           "asap_p50_ms": float(np.percentile(lat_fast, 50)),
+                           "asap_p99_ms": float(np.percentile(lat_fast, 99)),
+                           "peak_rss_mb": rss_on, "rss_before_mb": rss0,
                            **m_on,
                            "mpjpe_ps_newest_mm": m_new["mpjpe_ps_mm"],
                            "mpjpe_pst_newest_mm": m_new["mpjpe_pst_mm"],

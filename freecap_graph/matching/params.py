@@ -296,6 +296,13 @@ class StreamingParams:
             many frames after it was due (deterministic: it never depends on how long the
             decision took, the matcher waits if it is not back). 0: decide in the calling
             process and apply at once (also where ``os.fork`` is not available).
+        wait_for_decisions: a re-check not back after ``decision_delay_frames`` frames is
+            waited for (True: deterministic output); False: it takes effect at the first
+            frame after it is back, so the per-frame path never waits (live capture).
+        backlog_frames_per_call: frames that arrived before the clock offset was known
+            (a backlog, already late) are taken this many per ``push_*`` call beyond the
+            camera frames pushed since the last call, so the matcher catches up over a few
+            frames instead of stalling one.
         pose_lidar_frames_only: pose (PnP) only the camera frames nearest to a LiDAR
             frame, the ones a LiDAR-rate consumer uses (a third of the frames for 30 fps
             against 10 Hz); the others get associations but no pose. The final decision
@@ -310,11 +317,13 @@ class StreamingParams:
     recheck_window_frames: int = 300
     decision_delay_frames: int = 15
     pose_lidar_frames_only: bool = True
+    backlog_frames_per_call: int = 6
+    wait_for_decisions: bool = True
 
     def __post_init__(self) -> None:
         _positive(self, "recheck_every_frames", "recheck_unmatched_frames", "degrade_m",
                   "degrade_frames",
-                  "min_recheck_gap_frames", "recheck_window_frames")
+                  "min_recheck_gap_frames", "recheck_window_frames", "backlog_frames_per_call")
         if self.decision_delay_frames < 0:
             raise ValueError("decision_delay_frames: must be >= 0, got "
                              f"{self.decision_delay_frames}")

@@ -590,27 +590,37 @@ class PcmCore:
             self._compute(sub, np.array([f], np.int64), present, {f: key}, refine)
         return sub, self._pose_cache[key][:6]
 
-    def _dense_tracks(self, lids: np.ndarray, cids: np.ndarray):
-        """(P, F, J, 3) LiDAR joints and (M, F, J, 2) keypoints (detected, mirrored) of the
-        given tracks over all frames (NaN where absent)."""
-        F = self.num_frames
+    def _dense_tracks(self, lids: np.ndarray, cids: np.ndarray, frames: np.ndarray):
+        """(P, f, J, 3) LiDAR joints and (M, f, J, 2) keypoints (detected, mirrored) of the
+        given tracks at ``frames`` (sorted indices; NaN where absent). Only the chunks
+        holding those frames are read, so a windowed decision costs the same however long
+        the stream has run."""
+        frames = np.asarray(frames, np.int64)
+        n = len(frames)
         J = self._chunks[0].X.shape[2]
-        X = np.full((len(lids), F, J, 3), np.nan)
-        x = np.full((len(cids), F, J, 2), np.nan)
-        xf = np.full((len(cids), F, J, 2), np.nan)
-        for cf, start in zip(self._chunks, self._starts):
-            sl = slice(start, start + cf.num_frames)
+        X = np.full((len(lids), n, J, 3), np.nan)
+        x = np.full((len(cids), n, J, 2), np.nan)
+        xf = np.full((len(cids), n, J, 2), np.nan)
+        if n == 0:
+            return X, x, xf
+        c0 = bisect.bisect_right(self._starts, int(frames[0])) - 1
+        c1 = bisect.bisect_right(self._starts, int(frames[-1]))
+        for cf, start in zip(self._chunks[c0:c1], self._starts[c0:c1]):
+            a, b = np.searchsorted(frames, [start, start + cf.num_frames])
+            if a == b:
+                continue
+            local = frames[a:b] - start
             if len(cf.lidar_ids):
                 ri = np.searchsorted(cf.lidar_ids, lids)
                 ok = (ri < len(cf.lidar_ids)) & (cf.lidar_ids[np.minimum(
                     ri, len(cf.lidar_ids) - 1)] == lids)
-                X[ok, sl] = cf.X[ri[ok]]
+                X[ok, a:b] = cf.X[ri[ok]][:, local]
             if len(cf.camera_ids):
                 ci = np.searchsorted(cf.camera_ids, cids)
                 ok = (ci < len(cf.camera_ids)) & (cf.camera_ids[np.minimum(
                     ci, len(cf.camera_ids) - 1)] == cids)
-                x[ok, sl] = cf.x[ci[ok]]
-                xf[ok, sl] = cf.xf[ci[ok]]
+                x[ok, a:b] = cf.x[ci[ok]][:, local]
+                xf[ok, a:b] = cf.xf[ci[ok]][:, local]
         return X, x, xf
 
     def completion_costs(self, ev: _PairEval, lids: np.ndarray, cids: np.ndarray,
@@ -624,9 +634,9 @@ class PcmCore:
         if P == 0 or M == 0 or not ok.any():
             return out
         fr = np.flatnonzero(ok)
-        X, x, xf = self._dense_tracks(lids, cids)
-        uv, z = project_per_frame(ev.R_cw[fr], ev.t_cw[fr], self.K, X[:, fr])   # (P, f, J, .)
-        fX = np.isfinite(X[:, fr]).all(axis=-1)
+        X, x, xf = self._dense_tracks(lids, cids, fr)                          # at fr
+        uv, z = project_per_frame(ev.R_cw[fr], ev.t_cw[fr], self.K, X)         # (P, f, J, .)
+        fX = np.isfinite(X).all(axis=-1)
         good = fX & (z > 0)
         nz = good.sum(axis=-1)
         depth = np.divide(np.where(good, z, 0.0).sum(axis=-1), nz, out=np.full(nz.shape, np.nan),
@@ -639,7 +649,7 @@ class PcmCore:
                 continue
             e_best = None
             us = uv[:, sel]                                                    # (P, s, J, 2)
-            for xx in (x[m, fr][sel], xf[m, fr][sel]):
+            for xx in (x[m][sel], xf[m][sel]):
                 d = np.sqrt((us[..., 0] - xx[None, ..., 0]) ** 2
                             + (us[..., 1] - xx[None, ..., 1]) ** 2)            # (P, s, J)
                 v = np.isfinite(d)

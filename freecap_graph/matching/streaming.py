@@ -33,7 +33,8 @@ similarities and OptMatch votes of all frames), so its cost does not grow with t
 It runs in a forked child process (a copy-on-write snapshot of the matcher) and takes
 effect ``streaming.decision_delay_frames`` frames after it was due, so a ~0.2 s decision is
 off the per-frame path; the delay is fixed, so the stream's output never depends on how
-long a decision took. Online poses are solved only for the camera frames nearest to a LiDAR
+long a decision took (``streaming.wait_for_decisions``; a live capture turns it off, and a
+decision not back in time then takes effect at the first frame after it is). Online poses are solved only for the camera frames nearest to a LiDAR
 frame (``streaming.pose_lidar_frames_only``): those are what a LiDAR-rate consumer uses.
 
 OptMatch runs on its frames as they arrive, so its votes are always current. At
@@ -48,6 +49,7 @@ import bisect
 import logging
 import os
 import pickle
+import select
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,22 +140,23 @@ class _LidarBuffer:
                            kp, conf, bp, npts)
 
 
-class _ForkedDecision:
-    """One online re-check running in a forked child (a copy-on-write snapshot of the
-    matcher), so the matcher's per-frame path does not wait for it. ``result`` blocks until
-    the child is done and returns its associations, or None if the child failed."""
+class _Forked:
+    """``fn()`` running in a forked child (a copy-on-write snapshot of the matcher), so the
+    matcher's per-frame path does not wait for it: an online re-check (returns the
+    associations) or the clock-offset estimate. ``result`` blocks until the child is done
+    and returns what ``fn`` returned, or None if the child failed."""
 
-    def __init__(self, core: PcmCore, window: range, apply_at: int, reason: str,
-                 cset: set[int]) -> None:
-        self.apply_at, self.reason, self.cset = apply_at, reason, cset
+    def __init__(self, fn, apply_at: int, reason: str = "", cset: set[int] | None = None
+                 ) -> None:
+        self.apply_at, self.reason, self.cset = apply_at, reason, cset or set()
         r, w = os.pipe()
         pid = os.fork()
-        if pid == 0:                                   # child: decide, send, leave at once
+        if pid == 0:                                   # child: compute, send, leave at once
             code = 0
             try:
                 os.close(r)
-                d = core.decide(window)
-                data = pickle.dumps(core.associations(d), protocol=pickle.HIGHEST_PROTOCOL)
+                os.nice(10)                            # background work: frames go first
+                data = pickle.dumps(fn(), protocol=pickle.HIGHEST_PROTOCOL)
             except BaseException:                      # noqa: BLE001 - reported as None
                 data, code = pickle.dumps(None), 1
             try:
@@ -164,7 +167,11 @@ class _ForkedDecision:
         os.close(w)
         self.pid, self.fd = pid, r
 
-    def result(self) -> tuple[Association, ...] | None:
+    def done(self) -> bool:
+        """The child has answered (or died): ``result`` will not wait."""
+        return bool(select.select([self.fd], [], [], 0)[0])
+
+    def result(self):
         try:
             with os.fdopen(self.fd, "rb") as f:
                 data = f.read()
@@ -212,7 +219,9 @@ class StreamingPCM:
         self._bad: dict[tuple[int, int], int] = {}
         self._finished = False
         self._offset: OffsetEstimate | None = None
-        self._pending_decision: _ForkedDecision | None = None
+        self._pending_decision: _Forked | None = None
+        self._pending_offset: _Forked | None = None
+        self._pushed = 0          # camera frames pushed since the last processing
 
     # -- input ---------------------------------------------------------------------------
     @property
@@ -247,6 +256,7 @@ class StreamingPCM:
                 np.isfinite(people.body_pose[:, f]).any(axis=(1, 2))
             self._pending.append((t, people.track_ids[has], people.keypoints_px[has, f],
                                   people.body_pose[has, f]))
+            self._pushed += 1
         return self._process(final=False)
 
     def finish(self) -> PcmResult:
@@ -258,10 +268,13 @@ class StreamingPCM:
         return self.core.result()
 
     def close(self) -> None:
-        """Wait for (and discard) a re-check still running in its child process."""
+        """Wait for (and discard) work still running in a child process."""
         if self._pending_decision is not None:
             self._pending_decision.result()
             self._pending_decision = None
+        if self._pending_offset is not None:
+            self._pending_offset.result()
+            self._pending_offset = None
 
     def __del__(self):
         try:
@@ -291,12 +304,37 @@ class StreamingPCM:
                 return False                       # the window may still grow
             if not t_l or t_l[-1] < end + tp.max_offset_s + tp.max_interp_span_s:
                 return False                       # LiDAR does not cover it yet
-        n = sum(1 for r in self._pending if r[0] <= end)
-        window = self._camera_people(self._pending[:n])
-        lidar = self._lidar.people(0, len(t_l) - 1) if t_l else _empty_lidar()
-        self._offset = estimate_time_offset(lidar, window, self.params)
-        self.core.offset = self._offset
+        sp = self.params.streaming
+        job = self._pending_offset
+        if job is None:
+            n = sum(1 for r in self._pending if r[0] <= end)
+            window = self._camera_people(self._pending[:n])
+            lidar = self._lidar.people(0, len(t_l) - 1) if t_l else _empty_lidar()
+            params = self.params
+            if final or not self._can_fork():
+                self._set_offset(estimate_time_offset(lidar, window, params))
+                return True
+            # like a re-check: in a child, in force decision_delay_frames camera periods
+            # later on the LiDAR clock (the camera frames wait in the queue meanwhile)
+            period = (window.timestamps_s[-1] - window.timestamps_s[0]) / max(1, n - 1)
+            self._pending_offset = _Forked(
+                lambda: estimate_time_offset(lidar, window, params),
+                t_l[-1] + sp.decision_delay_frames * period - 1e-9, "offset", None)
+            return False
+        if not final and (t_l[-1] < job.apply_at or not (sp.wait_for_decisions or job.done())):
+            return False
+        self._pending_offset = None
+        est = job.result()
+        if est is None:                                # the child failed: estimate here
+            n = sum(1 for r in self._pending if r[0] <= end)
+            est = estimate_time_offset(self._lidar.people(0, len(t_l) - 1),
+                                       self._camera_people(self._pending[:n]), self.params)
+        self._set_offset(est)
         return True
+
+    def _set_offset(self, est: OffsetEstimate) -> None:
+        self._offset = est
+        self.core.offset = est
 
     def _process(self, final: bool) -> list[FrameUpdate]:
         t_l = self._lidar.times
@@ -314,6 +352,19 @@ class StreamingPCM:
                 n_ready += 1
         if n_ready == 0:
             return []
+        gap = self.params.streaming.min_recheck_gap_frames
+        pushed, self._pushed = self._pushed, 0
+        n_back = 0
+        if not final and n_ready > 2 * gap:
+            # a backlog (the clock-offset window just closed, or a long run of camera
+            # frames waited for LiDAR): its frames are already late for a live consumer, so
+            # they get OptMatch votes but no decision and no pose. Each call takes as many
+            # as arrived since the last one plus a few, so that no single frame pays for
+            # all and the backlog still shrinks; once at most 2 gaps are left, they go
+            # online.
+            n_back = min(n_ready - gap, self.params.streaming.backlog_frames_per_call + pushed)
+            if n_ready - n_back > 2 * gap:
+                n_ready = n_back
         ready, self._pending = self._pending[:n_ready], self._pending[n_ready:]
         stamps = self._camera_people(ready)
         cam = shift_camera(stamps, off)
@@ -329,17 +380,14 @@ class StreamingPCM:
         cf = align_camera_frames(lidar, cam, self.intrinsics, self.params,
                                  frame_offset=self.core.num_frames)
         frames = self.core.ingest(cf, stamps.timestamps_s)
-        gap = self.params.streaming.min_recheck_gap_frames
-        if final or len(frames) <= 2 * gap:
+        if n_back == 0:
             return [self._online(f) for f in frames]
-        # a backlog (the clock-offset window just closed): its frames are already late for
-        # a live consumer, so they get OptMatch votes but no decision and no pose; the
-        # decision is taken once, on the newest frames
-        out = [self._backlog(f) for f in frames[:-gap]]
+        # the decision is taken once the backlog is through, on the newest frames
+        out = [self._backlog(f) for f in frames[:n_back]]
         self._due = True
         self._due_reason = self._due_reason or "backlog"
         self._since_check = max(self._since_check, gap)
-        return out + [self._online(f) for f in frames[-gap:]]
+        return out + [self._online(f) for f in frames[n_back:]]
 
     def _backlog(self, f: int) -> FrameUpdate:
         core = self.core
@@ -410,7 +458,7 @@ class StreamingPCM:
         cset = set(core.camera_presence.per_frame[f].tolist())
         applied = False
         pend = self._pending_decision
-        if pend is not None and f >= pend.apply_at:
+        if pend is not None and f >= pend.apply_at and (sp.wait_for_decisions or pend.done()):
             self._pending_decision = None
             self._apply(pend.result(), f, pend.cset)
             applied, pend = True, None
@@ -470,8 +518,9 @@ class StreamingPCM:
             self._due, self._due_reason = False, ""
             self._since_check = 0
             if self._can_fork():
-                self._pending_decision = _ForkedDecision(
-                    core, window, f + sp.decision_delay_frames, why, set(cset))
+                self._pending_decision = _Forked(
+                    lambda: core.associations(core.decide(window)),
+                    f + sp.decision_delay_frames, why, set(cset))
                 trigger = False
             else:
                 self._apply(core.associations(core.decide(window)), f, cset)

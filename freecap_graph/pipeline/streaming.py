@@ -146,9 +146,17 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
         return FrameInput(kk, float(t_l[kk]), lidar, tuple(obs))
 
     t_wall = time.perf_counter()
+    speed = online.replay_speed
     with OnlineEstimator(graph, online) as est:
         for k in range(K + 1):
             t0 = time.perf_counter()
+            if speed > 0 and k < K:
+                # live replay: LiDAR frame k arrives at its timestamp (camera frames up to
+                # then with it); latency counts from the arrival, so falling behind shows
+                arrive = t_wall + (t_l[k] - t_l[0]) / speed
+                if arrive > t0:
+                    time.sleep(arrive - t0)
+                t0 = arrive
             if k < K:
                 for cam in cams:
                     cid = cam.camera_id

@@ -63,6 +63,10 @@ class OnlineParams:
             ``isam2`` (one iSAM2 fixed-lag smoother per person, with bone lengths, in
             ``workers`` processes).
         rate_hz: LiDAR rate (sets the lag in frames).
+        replay_speed: a recorded session streamed by ``pipeline.streaming.run_streaming``
+            is fed at this multiple of real time (1.0: as a live capture, each LiDAR frame
+            arrives at its timestamp, and latency counts from its arrival, waiting
+            included); 0: as fast as possible (latency is then each frame's compute time).
     """
 
     lag_s: float = 1.0
@@ -74,6 +78,11 @@ class OnlineParams:
     camera_backend: Literal["pnp", "copies"] = "pnp"
     person_backend: Literal["kalman", "isam2"] = "kalman"
     rate_hz: float = 10.0
+    replay_speed: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.replay_speed >= 0:
+            raise ValueError(f"replay_speed: must be >= 0, got {self.replay_speed}")
 
 
 @dataclass(frozen=True)

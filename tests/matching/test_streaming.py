@@ -117,7 +117,9 @@ def test_streaming_rechecks_on_id_switch():
     sp = PARAMS.streaming
     first = 90 + sp.recheck_unmatched_frames - 1
     assert not any(u.rechecked for u in updates[91:first])
-    assert any(u.rechecked for u in updates[first:first + sp.min_recheck_gap_frames + 1])
+    # (it takes effect decision_delay_frames after it was due)
+    assert any(u.rechecked for u in updates[
+        first:first + sp.min_recheck_gap_frames + sp.decision_delay_frames + 1])
     later = [u for u in updates[90:] if (lid, 99) in
              {(a.lidar_track, a.camera_track) for a in u.associations}]
     assert later and later[0].frame_index <= 90 + PARAMS.streaming.recheck_every_frames
@@ -139,6 +141,19 @@ def test_online_updates_before_finish():
     assert len(posed) >= 9 and all(u.valid and u.reproj_rms_px < 1.0 for u in posed)
 
 
+def test_forked_clock_offset_equals_inline():
+    """The clock offset estimated in a child process is the one estimated inline."""
+    sc = make_scene(3, 4.0, 22, clock_offset_s=-0.15, max_speed_mps=1.5)
+    inline = dataclasses.replace(PARAMS, streaming=dataclasses.replace(
+        PARAMS.streaming, decision_delay_frames=0))
+    s0, _ = _stream(sc, inline, 3)
+    s1, ups = _stream(sc, PARAMS, 3)
+    assert s1.offset == s0.offset and abs(abs(s1.offset.offset_s) - 0.15) < 0.05
+    assert any(u.valid for u in ups)              # it took effect before the stream ended
+    s0.close()
+    s1.close()
+
+
 def test_every_frame_posed_when_asked():
     sc = make_scene(3, 4.0, 22)
     p = dataclasses.replace(PARAMS, streaming=dataclasses.replace(
@@ -157,10 +172,13 @@ def test_forked_recheck_takes_effect_after_fixed_delay():
     """A re-check run in a child process gives what an inline one gives, exactly
     ``decision_delay_frames`` frames later, and the stream is deterministic."""
     sc = _split_track(make_scene(3, 6.0, 21), 0, at=90, new_id=99)
-    inline = dataclasses.replace(PARAMS, streaming=dataclasses.replace(
-        PARAMS.streaming, decision_delay_frames=0))
-    forked = dataclasses.replace(PARAMS, streaming=dataclasses.replace(
-        PARAMS.streaming, decision_delay_frames=4))
+    # (no clock-offset estimate: it too would run in a child, and shift the stream)
+    base = dataclasses.replace(PARAMS, timing=dataclasses.replace(PARAMS.timing,
+                                                                  estimate_offset=False))
+    inline = dataclasses.replace(base, streaming=dataclasses.replace(
+        base.streaming, decision_delay_frames=0, min_recheck_gap_frames=40))
+    forked = dataclasses.replace(base, streaming=dataclasses.replace(
+        base.streaming, decision_delay_frames=4, min_recheck_gap_frames=40))
     u0, _ = _first_recheck(inline, sc, 2)
     u1, ups1 = _first_recheck(forked, sc, 2)
     assert u1.frame_index == u0.frame_index + 4
