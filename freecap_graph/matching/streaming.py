@@ -81,7 +81,7 @@ class FrameUpdate:
 
     Attributes:
         frame_index: index of the frame in the camera stream.
-        timestamp_s: its time (camera clock).
+        timestamp_s: its time on the LiDAR clock (camera stamp + clock offset).
         wTc: (4, 4) coarse camera pose from the current associations (NaN if none).
         valid: the pose is trusted (as ``CameraTrajectory.valid``).
         reproj_rms_px: RMS reprojection error of that pose (NaN if none).
@@ -444,8 +444,8 @@ class StreamingPCM:
         if not self.params.streaming.pose_lidar_frames_only or f == 0:
             return True
         core, tl = self.core, self._lidar.times
-        t = core.frame_time(f) + self._offset.offset_s
-        half = 0.5 * (t - core.frame_time(f - 1) - self._offset.offset_s)
+        t = core.frame_time(f)                        # (aligned frames: LiDAR clock)
+        half = 0.5 * (t - core.frame_time(f - 1))
         i = bisect.bisect_left(tl, t)
         near = min((abs(tl[j] - t) for j in (i - 1, i) if 0 <= j < len(tl)), default=np.inf)
         return not near > half + 1e-9

@@ -119,7 +119,7 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
             if any(u is None for u in ups):
                 stats.late_camera_frames += 1
                 continue
-            u = min(ups, key=lambda u: abs(u.timestamp_s + off - t))
+            u = min(ups, key=lambda u: abs(u.timestamp_s - t))   # (updates: LiDAR clock)
             pairs = tuple(sorted((a.lidar_track, a.camera_track) for a in u.associations))
             if pairs != last_pairs[cid]:
                 stats.association_changes[cid] = stats.association_changes.get(cid, 0) + 1
@@ -145,6 +145,9 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                                  km.weights))
         return FrameInput(kk, float(t_l[kk]), lidar, tuple(obs))
 
+    from freecap_graph.matching.params import PcmParams
+
+    lookahead_s = (pcm_params or PcmParams()).timing.max_offset_s
     t_wall = time.perf_counter()
     speed = online.replay_speed
     with OnlineEstimator(graph, online) as est:
@@ -161,7 +164,9 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                 for cam in cams:
                     cid = cam.camera_id
                     tc = cam.people.timestamps_s
-                    j = int(np.searchsorted(tc, t_l[k], side="right"))
+                    # a camera frame arrives when it is captured: its own clock may run up
+                    # to timing.max_offset_s ahead of the LiDAR's
+                    j = int(np.searchsorted(tc, t_l[k] + lookahead_s, side="right"))
                     if j > nxt[cid]:
                         for u in spcm[cid].push_camera(_camera_slice(cam.people, nxt[cid], j)):
                             updates[cid][u.frame_index] = u

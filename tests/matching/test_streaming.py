@@ -52,7 +52,7 @@ def _posed(s: StreamingPCM, scene, updates):
     """Those of ``updates`` whose camera frame is the nearest to a LiDAR frame (the frames
     posed online)."""
     t_l = scene.lidar.timestamps_s
-    t = scene.camera.people.timestamps_s + s.offset.offset_s
+    t = scene.camera.people.timestamps_s + s.offset.offset_s   # (the updates' clock)
     half = 0.5 * np.diff(t, prepend=t[0] - 1.0)
     near = np.min(np.abs(t[:, None] - t_l[None, :]), axis=1) <= half + 1e-9
     return [u for u in updates if near[u.frame_index]]
