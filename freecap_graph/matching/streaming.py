@@ -34,8 +34,10 @@ It runs in a forked child process (a copy-on-write snapshot of the matcher) and 
 effect ``streaming.decision_delay_frames`` frames after it was due, so a ~0.2 s decision is
 off the per-frame path; the delay is fixed, so the stream's output never depends on how
 long a decision took (``streaming.wait_for_decisions``; a live capture turns it off, and a
-decision not back in time then takes effect at the first frame after it is). Online poses are solved only for the camera frames nearest to a LiDAR
-frame (``streaming.pose_lidar_frames_only``): those are what a LiDAR-rate consumer uses.
+decision not back in time then takes effect at the first frame after it is). The clock
+offset is estimated the same way (``background.py``). Online poses are solved only for the
+camera frames nearest to a LiDAR frame (``streaming.pose_lidar_frames_only``): those are
+what a LiDAR-rate consumer uses.
 
 OptMatch runs on its frames as they arrive, so its votes are always current. At
 :meth:`StreamingPCM.finish` the decision is taken on all frames: the result equals
@@ -46,10 +48,8 @@ every processed frame (for that final decision), so memory grows with the sessio
 from __future__ import annotations
 
 import bisect
+import contextlib
 import logging
-import os
-import pickle
-import select
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,6 +62,7 @@ from freecap_graph.core.types import (
     LidarPeople,
 )
 from freecap_graph.matching.alignment import align_camera_frames
+from freecap_graph.matching.background import Forked, can_fork
 from freecap_graph.matching.clock import (
     NO_OFFSET,
     OffsetEstimate,
@@ -140,49 +141,6 @@ class _LidarBuffer:
                            kp, conf, bp, npts)
 
 
-class _Forked:
-    """``fn()`` running in a forked child (a copy-on-write snapshot of the matcher), so the
-    matcher's per-frame path does not wait for it: an online re-check (returns the
-    associations) or the clock-offset estimate. ``result`` blocks until the child is done
-    and returns what ``fn`` returned, or None if the child failed."""
-
-    def __init__(self, fn, apply_at: int, reason: str = "", cset: set[int] | None = None
-                 ) -> None:
-        self.apply_at, self.reason, self.cset = apply_at, reason, cset or set()
-        r, w = os.pipe()
-        pid = os.fork()
-        if pid == 0:                                   # child: compute, send, leave at once
-            code = 0
-            try:
-                os.close(r)
-                os.nice(10)                            # background work: frames go first
-                data = pickle.dumps(fn(), protocol=pickle.HIGHEST_PROTOCOL)
-            except BaseException:                      # noqa: BLE001 - reported as None
-                data, code = pickle.dumps(None), 1
-            try:
-                with os.fdopen(w, "wb") as f:
-                    f.write(data)
-            finally:
-                os._exit(code)
-        os.close(w)
-        self.pid, self.fd = pid, r
-
-    def done(self) -> bool:
-        """The child has answered (or died): ``result`` will not wait."""
-        return bool(select.select([self.fd], [], [], 0)[0])
-
-    def result(self):
-        try:
-            with os.fdopen(self.fd, "rb") as f:
-                data = f.read()
-        finally:
-            os.waitpid(self.pid, 0)
-        try:
-            return pickle.loads(data) if data else None
-        except Exception:                              # noqa: BLE001 - a truncated reply
-            return None
-
-
 class StreamingPCM:
     """Incremental PCM for one camera (see module docstring).
 
@@ -219,8 +177,8 @@ class StreamingPCM:
         self._bad: dict[tuple[int, int], int] = {}
         self._finished = False
         self._offset: OffsetEstimate | None = None
-        self._pending_decision: _Forked | None = None
-        self._pending_offset: _Forked | None = None
+        self._pending_decision: Forked | None = None
+        self._pending_offset: Forked | None = None
         self._pushed = 0          # camera frames pushed since the last processing
 
     # -- input ---------------------------------------------------------------------------
@@ -277,10 +235,8 @@ class StreamingPCM:
             self._pending_offset = None
 
     def __del__(self):
-        try:
+        with contextlib.suppress(Exception):          # (at interpreter exit)
             self.close()
-        except Exception:                              # noqa: BLE001 - interpreter exit
-            pass
 
     def _check_open(self) -> None:
         if self._finished:
@@ -307,30 +263,33 @@ class StreamingPCM:
         sp = self.params.streaming
         job = self._pending_offset
         if job is None:
-            n = sum(1 for r in self._pending if r[0] <= end)
-            window = self._camera_people(self._pending[:n])
-            lidar = self._lidar.people(0, len(t_l) - 1) if t_l else _empty_lidar()
-            params = self.params
+            estimate, n = self._offset_estimator(end)
             if final or not self._can_fork():
-                self._set_offset(estimate_time_offset(lidar, window, params))
+                self._set_offset(estimate())
                 return True
             # like a re-check: in a child, in force decision_delay_frames camera periods
             # later on the LiDAR clock (the camera frames wait in the queue meanwhile)
-            period = (window.timestamps_s[-1] - window.timestamps_s[0]) / max(1, n - 1)
-            self._pending_offset = _Forked(
-                lambda: estimate_time_offset(lidar, window, params),
-                t_l[-1] + sp.decision_delay_frames * period - 1e-9, "offset", None)
+            period = (self._pending[n - 1][0] - self._pending[0][0]) / max(1, n - 1)
+            self._pending_offset = Forked(estimate,
+                                          t_l[-1] + sp.decision_delay_frames * period - 1e-9)
             return False
         if not final and (t_l[-1] < job.apply_at or not (sp.wait_for_decisions or job.done())):
             return False
         self._pending_offset = None
         est = job.result()
-        if est is None:                                # the child failed: estimate here
-            n = sum(1 for r in self._pending if r[0] <= end)
-            est = estimate_time_offset(self._lidar.people(0, len(t_l) - 1),
-                                       self._camera_people(self._pending[:n]), self.params)
-        self._set_offset(est)
+        self._set_offset(est if est is not None else self._offset_estimator(end)[0]())
         return True
+
+    def _offset_estimator(self, end: float):
+        """The clock-offset estimate on the camera frames up to ``end`` and every LiDAR
+        frame so far, as a function of no arguments (to run here or in a child), and the
+        number of those camera frames."""
+        t_l = self._lidar.times
+        n = sum(1 for r in self._pending if r[0] <= end)
+        window = self._camera_people(self._pending[:n])
+        lidar = self._lidar.people(0, len(t_l) - 1) if t_l else _empty_lidar()
+        params = self.params
+        return (lambda: estimate_time_offset(lidar, window, params)), n
 
     def _set_offset(self, est: OffsetEstimate) -> None:
         self._offset = est
@@ -416,7 +375,7 @@ class StreamingPCM:
                             kp, self.convention, bp)
 
     def _can_fork(self) -> bool:
-        return self.params.streaming.decision_delay_frames > 0 and hasattr(os, "fork")
+        return self.params.streaming.decision_delay_frames > 0 and can_fork()
 
     def _apply(self, assoc: tuple[Association, ...] | None, f: int, cset: set[int]) -> None:
         """Put a decision's associations in force (``cset``: camera tracks in view when it
@@ -518,18 +477,18 @@ class StreamingPCM:
             self._due, self._due_reason = False, ""
             self._since_check = 0
             if self._can_fork():
-                self._pending_decision = _Forked(
+                self._pending_decision = Forked(
                     lambda: core.associations(core.decide(window)),
-                    f + sp.decision_delay_frames, why, set(cset))
-                trigger = False
+                    f + sp.decision_delay_frames, set(cset))
             else:
                 self._apply(core.associations(core.decide(window)), f, cset)
+                applied = True
                 rec = core.frame_pose(f, self._pairs) if posed else None
         t = float(core.frame_time(f))
         if rec is None or rec[1][0] != 0:
             return FrameUpdate(f, t, np.full((4, 4), np.nan), False, float("nan"), self._assoc,
-                               trigger or applied)
+                               applied)
         _, R, tt, rms, mean_err, _ = rec[1]
         return FrameUpdate(f, t, cTw_to_wTc(R, tt),
                            bool(mean_err <= self.params.pnp.max_pose_err_m), rms, self._assoc,
-                           trigger or applied)
+                           applied)

@@ -56,6 +56,7 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
     """Stream ``session``. Returns the online result (arrays on the LiDAR grid), the final
     per-camera PCM results, and stream statistics. Latency per LiDAR frame includes the
     streaming matcher's work for that frame."""
+    from freecap_graph.matching.params import PcmParams
     from freecap_graph.matching.streaming import StreamingPCM
 
     lp = session.lidar_people
@@ -145,22 +146,20 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                                  km.weights))
         return FrameInput(kk, float(t_l[kk]), lidar, tuple(obs))
 
-    from freecap_graph.matching.params import PcmParams
-
     lookahead_s = (pcm_params or PcmParams()).timing.max_offset_s
     t_wall = time.perf_counter()
     speed = online.replay_speed
     with OnlineEstimator(graph, online) as est:
         for k in range(K + 1):
             t0 = time.perf_counter()
-            if speed > 0 and k < K:
-                # live replay: LiDAR frame k arrives at its timestamp (camera frames up to
-                # then with it); latency counts from the arrival, so falling behind shows
-                arrive = t_wall + (t_l[k] - t_l[0]) / speed
-                if arrive > t0:
-                    time.sleep(arrive - t0)
-                t0 = arrive
             if k < K:
+                if speed > 0:
+                    # live replay: LiDAR frame k arrives at its timestamp (camera frames up
+                    # to then with it); latency counts from the arrival, so lagging shows
+                    arrive = t_wall + (t_l[k] - t_l[0]) / speed
+                    if arrive > t0:
+                        time.sleep(arrive - t0)
+                    t0 = arrive
                 for cam in cams:
                     cid = cam.camera_id
                     tc = cam.people.timestamps_s
