@@ -46,3 +46,4 @@ solver:
   absolute_error_tol: 1.0e-5
   lambda_upper_bound: 1.0e+6
   lambda_lower_bound: 1.0e-2   # no collapse to 1e-8 and 9 retries back (BENCHMARKS.md)
+  pcg_relative_tol: 1.0e-2     # inexact LM steps: 60 s session solve 73 -> 38 s, same MPJPE (BENCHMARKS.md)

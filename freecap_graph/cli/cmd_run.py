@@ -25,21 +25,29 @@ def register(sub) -> None:
                         "'freecap simulate --window-s'); solve each, stitch by track id "
                         "(offline only; memory flat in session length)")
     p.add_argument("--workers", type=int, default=1,
-                   help="offline: solve the chunks of a long session (see 'chunking' in the "
-                        "pipeline config) on a local Dask cluster of this many processes")
+                   help="offline: processes for PCM's cameras and for the chunks of a long "
+                        "session (see 'chunking' in the pipeline config); forked children "
+                        "(a local Dask cluster where fork is not available)")
     p.add_argument("--scheduler", default=None,
                    help="offline: solve the chunks on this Dask scheduler (tcp://HOST:PORT)")
     p.set_defaults(func=run)
 
 
 @contextmanager
-def _chunk_map(args):
-    """``map`` for the chunks of a long offline session: in this process, or on Dask."""
+def _chunk_map(args, local: bool = False):
+    """``map`` for the chunks of a long offline session: in this process, in forked
+    children (``--workers``), or on Dask (``--scheduler``, or no fork). ``local``: a map
+    for work that must stay on this machine (PCM's cameras): never Dask."""
     if args.workers < 1:
         from freecap_graph.io.errors import InputError
         raise InputError("--workers", str(args.workers), "must be at least 1")
+    from freecap_graph.core.forked import can_fork, fork_map
+
     if args.mode != "offline" or (args.workers == 1 and not args.scheduler):
         yield map
+        return
+    if local or (not args.scheduler and can_fork()):
+        yield fork_map(args.workers)
         return
     from freecap_graph.distributed.cluster import batch_client, client_map, quiet_dask_logs
 
@@ -100,10 +108,10 @@ def run(args) -> int:
         raise InputError(args.session, "ground_truth", "--oracle needs a session with ground truth")
     quiet = logging.getLogger().level > logging.INFO
     bar = tqdm(desc=f"{args.mode} graph", unit="step", disable=quiet)
-    with _chunk_map(args) as map_fn:
+    with _chunk_map(args) as map_fn, _chunk_map(args, local=True) as local_map:
         result = run_pipeline(session, args.mode, params,
                               progress=lambda stage, n: bar.update(n), oracle=args.oracle,
-                              map_fn=map_fn)
+                              map_fn=map_fn, local_map=local_map)
     bar.close()
     report = None
     if session.ground_truth is not None:

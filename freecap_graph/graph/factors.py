@@ -135,16 +135,19 @@ def constant_velocity_factor(k0: int, k1: int, k2: int, t: tuple[float, float, f
 
 
 def add_joint_smoothness(graph, p: int, k_idx: np.ndarray, t_s: np.ndarray,
-                         params: GraphParams) -> int:
-    """Constant velocity along each joint's chain over consecutive states ``k_idx``."""
+                         params: GraphParams, zeros: gtsam.Values | None = None) -> int:
+    """Constant velocity along each joint's chain over consecutive states ``k_idx``.
+    ``zeros``: a shared linearization point already holding zeros at the person's joint
+    keys (default: one made here)."""
     n = 0
     sig = params.joint_smoothness.sigma_per_joint()
     models = {float(x): gtsam.noiseModel.Isotropic.Sigma(3, float(x)) for x in set(sig.tolist())}
     table = keys.joint_key_table(p, k_idx)
-    zeros = gtsam.Values()  # one shared linearization point (zeros) for the person's keys
-    for row in table:
-        for k in row:
-            zeros.insert(k, _ZERO3)
+    if zeros is None:
+        zeros = gtsam.Values()  # one shared linearization point (zeros) for the person's keys
+        for row in table:
+            for k in row:
+                zeros.insert(k, _ZERO3)
     for i in range(len(k_idx) - 2):
         ts = (float(t_s[k_idx[i]]), float(t_s[k_idx[i + 1]]), float(t_s[k_idx[i + 2]]))
         r0, r1, r2 = table[i], table[i + 1], table[i + 2]
@@ -238,23 +241,29 @@ def reprojection_sigma_px(conf: np.ndarray, offset_m: np.ndarray, depth_m: np.nd
 
 
 def landmark_factor(landmark: int, joint_keys: list[int], weights: np.ndarray,
-                    sigma_m: float) -> gtsam.LinearContainerFactor:
+                    sigma_m: float, *, noise_model=None,
+                    linearization_point: gtsam.Values | None = None) -> gtsam.LinearContainerFactor:
     """Linear factor ``landmark - sum_i w_i J_i = 0`` over one or two joints (sigma in
     metres): a detector keypoint as an affine combination of SMPL joints. Exact, as Point3
-    is a vector space."""
-    eye = np.eye(3)
-    nm = gtsam.noiseModel.Isotropic.Sigma(3, sigma_m)
+    is a vector space.
+
+    ``noise_model`` (an isotropic model of ``sigma_m``, shared) and ``linearization_point``
+    (any Values holding zeros at the keys: the factor keeps only its own) are for bulk
+    building, as in ``constant_velocity_factor``; both default to fresh ones."""
+    nm = noise_model or gtsam.noiseModel.Isotropic.Sigma(3, sigma_m)
     if len(joint_keys) == 1:
-        jf = gtsam.JacobianFactor(landmark, eye, joint_keys[0], -float(weights[0]) * eye,
-                                  np.zeros(3), nm)
+        jf = gtsam.JacobianFactor(landmark, _EYE3, joint_keys[0], -float(weights[0]) * _EYE3,
+                                  _ZERO3, nm)
     elif len(joint_keys) == 2:
-        jf = gtsam.JacobianFactor(landmark, eye, joint_keys[0], -float(weights[0]) * eye,
-                                  joint_keys[1], -float(weights[1]) * eye, np.zeros(3), nm)
+        jf = gtsam.JacobianFactor(landmark, _EYE3, joint_keys[0], -float(weights[0]) * _EYE3,
+                                  joint_keys[1], -float(weights[1]) * _EYE3, _ZERO3, nm)
     else:
         raise ValueError("a landmark combines one or two joints")
-    lin = gtsam.Values()
-    for k in (landmark, *joint_keys):
-        lin.insert(k, np.zeros(3))
+    lin = linearization_point
+    if lin is None:
+        lin = gtsam.Values()
+        for k in (landmark, *joint_keys):
+            lin.insert(k, _ZERO3)
     return gtsam.LinearContainerFactor(jf, lin)
 
 

@@ -8,11 +8,13 @@ Structure choices (measured, see BENCHMARKS.md):
   determinate and "Indeterminate linear system" cannot reach the user; poses with too few
   observations are *flagged* unobservable instead of reported as confident;
 - a post-solve outlier pass drops camera-person associations whose median reprojection
-  error is too large, then re-solves from the current estimate.
+  error is too large (their factors are removed from the built graph, not rebuilt), then
+  re-solves from the current estimate.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -28,6 +30,7 @@ from freecap_graph.graph.params import GraphParams
 from freecap_graph.graph.problem import GraphProblem, bone_lengths_m
 
 log = logging.getLogger(__name__)
+_ZERO3 = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,12 @@ class BuiltGraph:
         camera_states: per camera, (n,) state indices that have pose variables.
         observable: per camera, (K,) bool: enough well-spread reprojections at that state.
         counts: number of factors by kind.
+        reproj_spans: (camera, person) -> (first, stop) graph indices of the pair's
+            reprojection factors, for ``drop_associations``.
+        bone_spans: (person, state) -> (first, stop) graph indices of its LiDAR bone
+            vectors (scope ``camera_states`` only).
+        obs_points: per camera, (person, state) -> (n, 3) initial 3D points of its valid
+            reprojections (what observability was judged on).
     """
 
     graph: gtsam.NonlinearFactorGraph
@@ -48,6 +57,9 @@ class BuiltGraph:
     camera_states: tuple[np.ndarray, ...]
     observable: tuple[np.ndarray, ...]
     counts: dict[str, int]
+    reproj_spans: dict[tuple[int, int], tuple[int, int]] = field(default_factory=dict)
+    bone_spans: dict[tuple[int, int], tuple[int, int]] = field(default_factory=dict)
+    obs_points: tuple[dict[tuple[int, int], np.ndarray], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -162,6 +174,8 @@ def build_graph(problem: GraphProblem, params: GraphParams,
     bones = SMPL24.bones
     range_m = np.linalg.norm(np.nan_to_num(problem.lidar_kp[..., :2]), axis=-1)
     seen = camera_seen_states(problem, params, drop)
+    zeros = gtsam.Values()  # one linearization point shared by every linear factor
+    bone_spans: dict[tuple[int, int], tuple[int, int]] = {}
     for p in range(problem.num_people):
         k_idx = p_states[p]
         if k_idx.size == 0:
@@ -169,18 +183,27 @@ def build_graph(problem: GraphProblem, params: GraphParams,
         for row, X0 in zip(keys.joint_key_table(p, k_idx), p_init[p]):
             for j in range(24):
                 values.insert(row[j], X0[j])
+                zeros.insert(row[j], _ZERO3)
         sig = F.lidar_sigma_m(problem.lidar_conf[p, k_idx], range_m[p, k_idx],
                               problem.num_points[p, k_idx][:, None], params)
         counts["lidar"] += F.add_lidar_priors(graph, p, k_idx, problem.lidar_kp[p, k_idx], sig,
                                               noise)
-        at = None if params.lidar.bone_vector_scope == "all" else seen[p, k_idx]
-        counts["lidar_bone"] += F.add_lidar_bone_vectors(graph, p, k_idx, problem.lidar_kp[p, k_idx],
-                                                         sig, bones, params, noise, at)
-        counts["smooth"] += F.add_joint_smoothness(graph, p, k_idx, t_s, params)
+        if params.lidar.bone_vector_scope == "all":
+            counts["lidar_bone"] += F.add_lidar_bone_vectors(
+                graph, p, k_idx, problem.lidar_kp[p, k_idx], sig, bones, params, noise)
+        else:  # state by state, so the outlier pass can take a state's vectors out again
+            for i in np.flatnonzero(seen[p, k_idx]):
+                a = graph.size()
+                counts["lidar_bone"] += F.add_lidar_bone_vectors(
+                    graph, p, k_idx[i:i + 1], problem.lidar_kp[p, k_idx[i:i + 1]], sig[i:i + 1],
+                    bones, params, noise)
+                bone_spans[(p, int(k_idx[i]))] = (a, graph.size())
+        counts["smooth"] += F.add_joint_smoothness(graph, p, k_idx, t_s, params, zeros)
         if params.bones.enabled:
             counts["bone"] += F.add_bone_lengths(graph, p, k_idx, lengths[p], bones,
                                                  params.bones.sigma_m, noise)
-    c_states, observable = [], []
+    c_states, observable, obs_points = [], [], []
+    reproj_spans: dict[tuple[int, int], tuple[int, int]] = {}
     min_conf = params.reprojection.min_conf
     landmarks_added: set[int] = set()
     for c, cam in enumerate(problem.cameras):
@@ -188,8 +211,7 @@ def build_graph(problem: GraphProblem, params: GraphParams,
         wTc0 = cam.init_wTc if init_wTc is None else init_wTc[c]
         cal = gtsam.Cal3_S2(K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2])
         one_hot = (np.count_nonzero(cam.weights, -1) == 1)
-        n_obs = np.zeros(problem.num_states, np.int64)
-        pts_by_k: dict[int, list[np.ndarray]] = {}
+        pts: dict[tuple[int, int], np.ndarray] = {}
         pending = []
         for p in range(problem.num_people):
             k_idx = p_states[p]
@@ -221,20 +243,17 @@ def build_graph(problem: GraphProblem, params: GraphParams,
                         landmarks_added.add(lk)
                         js = np.flatnonzero(cam.weights[m])
                         values.insert(lk, X[i, m])
+                        zeros.insert(lk, _ZERO3)
+                        sl = max(float(cam.offset_m[m]), params.reprojection.min_landmark_sigma_m)
                         graph.add(F.landmark_factor(
-                            lk, [table[i][int(j)] for j in js], cam.weights[m, js],
-                            max(float(cam.offset_m[m]), params.reprojection.min_landmark_sigma_m)))
+                            lk, [table[i][int(j)] for j in js], cam.weights[m, js], sl,
+                            noise_model=noise.iso(3, sl), linearization_point=zeros))
                         counts["landmark"] += 1
-            pending.append((pk, k_idx, kp[..., :2], sig))
-            n_obs[k_idx] += ok.sum(-1)
+            pending.append((p, pk, k_idx, kp[..., :2], sig))
             for i in np.flatnonzero(ok.any(-1)):
-                pts_by_k.setdefault(int(k_idx[i]), []).append(X[i][ok[i]])
-        obs = np.zeros(problem.num_states, bool)
-        for k, pts in pts_by_k.items():
-            P3 = np.concatenate(pts)
-            if len(P3) >= params.observability.min_points:
-                sv = np.linalg.svd(P3 - P3.mean(0), compute_uv=False)
-                obs[k] = len(sv) > 1 and sv[1] / np.sqrt(len(P3)) >= params.observability.min_spread_m / 2
+                pts[(p, int(k_idx[i]))] = X[i][ok[i]]
+        obs = observable_states(pts, problem.num_states, params)
+        obs_points.append(pts)
         if not obs.any():
             log.info("camera %s: no observable state, left out of the graph", cam.camera_id)
             c_states.append(np.zeros(0, np.int64))
@@ -248,11 +267,57 @@ def build_graph(problem: GraphProblem, params: GraphParams,
         else:
             counts["cam_chain"] += F.add_camera_chain(graph, c, k_cam, t_s, params)
         counts["cam_prior"] += F.add_camera_priors(graph, c, k_cam, wTc0, params)
-        for pk, k_idx, uv, sig in pending:
+        for p, pk, k_idx, uv, sig in pending:
+            a = graph.size()
             counts["reproj"] += F.add_reprojections(graph, c, pk, k_idx, uv, sig, cal, noise)
+            reproj_spans[(c, p)] = (a, graph.size())
         c_states.append(k_cam)
         observable.append(obs)
-    return BuiltGraph(graph, values, tuple(p_states), tuple(c_states), tuple(observable), counts)
+    return BuiltGraph(graph, values, tuple(p_states), tuple(c_states), tuple(observable), counts,
+                      reproj_spans, bone_spans, tuple(obs_points))
+
+
+def observable_states(points: dict[tuple[int, int], np.ndarray], num_states: int,
+                      params: GraphParams) -> np.ndarray:
+    """(K,) bool: the camera's valid reprojections at a state, (person, state) -> (n, 3)
+    points, are at least ``min_points`` and spread out (second singular value)."""
+    by_k: dict[int, list[np.ndarray]] = {}
+    for (_, k), X in points.items():
+        by_k.setdefault(k, []).append(X)
+    obs = np.zeros(num_states, bool)
+    for k, parts in by_k.items():
+        P3 = np.concatenate(parts)
+        if len(P3) >= params.observability.min_points:
+            sv = np.linalg.svd(P3 - P3.mean(0), compute_uv=False)
+            obs[k] = len(sv) > 1 and sv[1] / np.sqrt(len(P3)) >= params.observability.min_spread_m / 2
+    return obs
+
+
+def drop_associations(problem: GraphProblem, built: BuiltGraph, params: GraphParams,
+                      drop: frozenset[tuple[int, int]]) -> BuiltGraph:
+    """``built`` without the reprojections of the (camera, person) pairs in ``drop``: their
+    factors are removed from the graph in place (GTSAM skips removed slots), so are the
+    LiDAR bone vectors of states no camera sees any more (scope ``camera_states``), and
+    each camera's observability is judged again on what it still sees. The same graph as
+    ``build_graph(..., drop=drop)`` at the same initial values, without building it again.
+    """
+    g = built.graph
+    for cp in drop:
+        a, b = built.reproj_spans.get(cp, (0, 0))
+        for i in range(a, b):
+            g.remove(i)
+    if params.lidar.bone_vector_scope != "all":
+        seen = camera_seen_states(problem, params, drop)
+        for (p, k), (a, b) in built.bone_spans.items():
+            if not seen[p, k]:
+                for i in range(a, b):
+                    g.remove(i)
+    observable = []
+    for c, pts in enumerate(built.obs_points):
+        kept = {pk: X for pk, X in pts.items() if (c, pk[0]) not in drop}
+        obs = observable_states(kept, problem.num_states, params)
+        observable.append(obs if len(built.camera_states[c]) else np.zeros_like(obs))
+    return dataclasses.replace(built, observable=tuple(observable))
 
 
 def _lm_params(params: GraphParams, progress: Callable[[int, float], None] | None):
@@ -267,7 +332,7 @@ def _lm_params(params: GraphParams, progress: Callable[[int, float], None] | Non
         lm.setLinearSolverType("ITERATIVE")
         pcg = gtsam.PCGSolverParameters()
         pcg.preconditioner = gtsam.BlockJacobiPreconditionerParameters()
-        pcg.epsilon_rel = 1e-3
+        pcg.epsilon_rel = sp.pcg_relative_tol
         lm.setIterativeParams(pcg)
     else:
         lm.setLinearSolverType(sp.linear_solver.upper())
@@ -340,11 +405,8 @@ def solve_offline(problem: GraphProblem, params: GraphParams = GraphParams(), *,
         drop = frozenset((int(c), int(p)) for c, p in bad)
         dropped = [(problem.cameras[c].camera_id, int(problem.track_ids[p])) for c, p in drop]
         log.info("outlier pass: dropping associations %s", dropped)
-        init_j = [joints[p, k] if k.size else np.zeros((0, 24, 3))
-                  for p, k in enumerate(built.person_states)]
-        built = build_graph(problem, params, init_joints=init_j, init_wTc=cams, drop=drop)
-        opt = gtsam.LevenbergMarquardtOptimizer(built.graph, built.values,
-                                                _lm_params(params, progress))
+        built = drop_associations(problem, built, params, drop)
+        opt = gtsam.LevenbergMarquardtOptimizer(built.graph, result, _lm_params(params, progress))
         result = opt.optimize()
         iters += opt.iterations()
         joints, cams, valid = _extract(problem, built, result)

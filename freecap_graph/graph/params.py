@@ -116,6 +116,14 @@ class SolverParams:
     # to 1e-8 cost up to 9 retries of a 2 s solve to climb back (same final error, solve
     # time 34-50 s -> 22 s on a 10-person, 2-camera, 100-frame problem; BENCHMARKS.md)
     lambda_lower_bound: float = 1e-2
+    # PCG's relative residual tolerance per LM step: inexact steps are enough for LM. On
+    # the 60 s, 10-person, 4-camera session 1e-2 halved the solve (73 -> 38 s) at the same
+    # MPJPE (48.17 -> 48.23 mm PS, 72.74 -> 72.73 PST); 1e-3 was GTSAM's default
+    pcg_relative_tol: float = 1e-2
+
+    def __post_init__(self) -> None:
+        if not 0 < self.pcg_relative_tol < 1:
+            raise ValueError(f"pcg_relative_tol must be in (0, 1), got {self.pcg_relative_tol}")
 
 
 @dataclass(frozen=True)

@@ -1074,9 +1074,12 @@ def run_pcm(lidar: LidarPeople, camera: CameraStream, params: PcmParams | None =
     return core.result()
 
 
-def run_pcm_session(session: Session, params: PcmParams | None = None, body_model=None
-                    ) -> dict[str, PcmResult]:
-    """:func:`run_pcm` for every camera of a session, keyed by camera id."""
+def run_pcm_session(session: Session, params: PcmParams | None = None, body_model=None,
+                    map_fn=map) -> dict[str, PcmResult]:
+    """:func:`run_pcm` for every camera of a session, keyed by camera id. The cameras are
+    independent: ``map_fn(fn, cameras)`` may run them in parallel (``core.forked.fork_map``:
+    forked children that see the session without copying it)."""
     params = params or PcmParams()
-    return {cam.camera_id: run_pcm(session.lidar_people, cam, params, body_model)
-            for cam in session.cameras}
+    results = map_fn(functools.partial(run_pcm, session.lidar_people, params=params,
+                                       body_model=body_model), session.cameras)
+    return {cam.camera_id: r for cam, r in zip(session.cameras, results)}

@@ -62,7 +62,7 @@ from freecap_graph.core.types import (
     LidarPeople,
 )
 from freecap_graph.matching.alignment import align_camera_frames
-from freecap_graph.matching.background import Forked, can_fork
+from freecap_graph.core.forked import Forked, can_fork
 from freecap_graph.matching.clock import (
     NO_OFFSET,
     OffsetEstimate,

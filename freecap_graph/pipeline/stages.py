@@ -106,11 +106,12 @@ def fit_smpl(joints: JointEstimates, rate_hz: float, params: PipelineParams,
     return out
 
 
-def run_matching(session: Session, pcm_params=None):
-    """PCM for every camera: (associations, coarse trajectories, time offsets, results)."""
+def run_matching(session: Session, pcm_params=None, map_fn: MapFn = map):
+    """PCM for every camera: (associations, coarse trajectories, time offsets, results).
+    ``map_fn`` maps over the cameras (a local ``fork_map`` runs them in parallel)."""
     from freecap_graph.matching.pcm import run_pcm_session
 
-    res = run_pcm_session(session, pcm_params)
+    res = run_pcm_session(session, pcm_params, map_fn=map_fn)
     assoc = {cid: r.associations for cid, r in res.items()}
     traj = {cid: _nan_safe(r.trajectory) for cid, r in res.items()}
     offs = {cid: float(r.time_offset_s) for cid, r in res.items()}
@@ -238,9 +239,12 @@ def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineP
 
 def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParams = PipelineParams(),
                  progress: Callable[[str, int], None] | None = None,
-                 oracle: bool = False, map_fn: MapFn = map) -> PipelineResult:
+                 oracle: bool = False, map_fn: MapFn = map,
+                 local_map: MapFn = map) -> PipelineResult:
     """The whole backend on one session. ``oracle`` replaces PCM by ground truth;
-    ``map_fn`` runs the chunks of a long offline session (see ``solve``)."""
+    ``map_fn`` runs the chunks of a long offline session (see ``solve``); ``local_map``
+    runs offline PCM's cameras (``core.forked.fork_map``: in parallel, without shipping
+    the session anywhere)."""
     timings = {}
     t0 = time.perf_counter()
     if mode == "online" and not oracle:
@@ -269,7 +273,7 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
         assoc, traj, offs = oracle_inputs(session)
         gparams = oracle_params(params.graph)
     else:
-        assoc, traj, offs, _ = run_matching(session, params.pcm)
+        assoc, traj, offs, _ = run_matching(session, params.pcm, local_map)
         gparams = params.graph
     timings["matching_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from freecap_graph.graph.offline import solve_offline
+from freecap_graph.graph.offline import build_graph, drop_associations, solve_offline
 from freecap_graph.graph.params import CameraPrior, CameraSmoothness, GraphParams, SolverParams
 from tests.graph.synthetic import make_scene, synthetic_params
 
@@ -25,7 +25,7 @@ def test_noise_free_recovery_to_1e5():
     # is ground truth to within the test tolerance. Every other factor is exact here.
     params = dataclasses.replace(GraphParams(), camera_smoothness=CameraSmoothness(sigma_accel_rot_deg_per_s2=1e6, sigma_accel_trans_mps2=1e5),
                                  camera_prior=CameraPrior(3000.0, 500.0),
-                                 # a direct solver: PCG stops at a relative residual of 1e-3
+                                 # a direct solver: PCG stops at a relative residual (pcg_relative_tol)
                                  solver=SolverParams(linear_solver="multifrontal_cholesky"))
     sol = solve_offline(scene.problem, params)
     assert np.nanmax(np.abs(sol.joints_w - scene.gt_joints)) < 1e-5
@@ -91,3 +91,25 @@ def test_bad_association_is_dropped_by_outlier_pass():
     assert ("cam0", 100) not in sol.dropped_associations
     err = np.linalg.norm(sol.joints_w - scene.gt_joints, axis=-1)
     assert np.nanmean(err) < 0.02
+
+
+def test_dropping_associations_from_a_built_graph_equals_building_without_them():
+    # the outlier pass removes factors instead of rebuilding: same graph, same flags
+    scene = make_scene(seed=5, persons=4, frames=12, cameras=2, px_noise=1.0)
+    cam = scene.problem.cameras[1]
+    kp = cam.kp_px.copy()
+    kp[:3, 4:, :, 2] = 0.0           # camera 1 then sees only person 3 from state 4 on
+    prob = dataclasses.replace(scene.problem, cameras=(scene.problem.cameras[0],
+                                                       dataclasses.replace(cam, kp_px=kp)))
+    params = synthetic_params()
+    drop = frozenset({(0, 1), (1, 3)})
+    built = build_graph(prob, params)
+    rebuilt = build_graph(prob, params, drop=drop)
+    removed = drop_associations(prob, built, params, drop)
+    assert removed.graph.nrFactors() == rebuilt.graph.nrFactors() < built.graph.size()
+    assert removed.graph.error(built.values) > 0
+    np.testing.assert_allclose(removed.graph.error(built.values),
+                               rebuilt.graph.error(built.values), rtol=1e-12)
+    for a, b in zip(removed.observable, rebuilt.observable):
+        np.testing.assert_array_equal(a, b)
+    assert removed.observable[1][:4].all() and not removed.observable[1][4:].any()

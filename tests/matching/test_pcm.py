@@ -195,3 +195,22 @@ def test_lidar_gap_interpolates_and_invalidates():
     gap = (t > 1.0 + 0.07) & (t < 1.9 - 0.07)
     assert not r.trajectory.valid[gap].any()
     assert r.trajectory.valid[t < 0.9].all()
+
+
+def test_cameras_matched_in_forked_children_equal_matched_in_turn():
+    from freecap_graph.core.forked import can_fork, fork_map
+    from freecap_graph.matching.pcm import run_pcm_session
+    from freecap_graph.sim.params import load_scene_params
+    from freecap_graph.sim.simulate import simulate
+
+    if not can_fork():
+        pytest.skip("needs os.fork")
+    session = simulate(load_scene_params("tiny").with_overrides(frames=20), 3)
+    assert len(session.cameras) == 2
+    serial = run_pcm_session(session)
+    forked = run_pcm_session(session, map_fn=fork_map(2))
+    assert list(forked) == list(serial)
+    for cid, r in serial.items():
+        assert forked[cid].associations == r.associations and r.associations
+        np.testing.assert_array_equal(forked[cid].trajectory.wTc, r.trajectory.wTc)
+        assert forked[cid].time_offset_s == r.time_offset_s
