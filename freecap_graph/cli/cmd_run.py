@@ -34,10 +34,9 @@ def register(sub) -> None:
 
 
 @contextmanager
-def _chunk_map(args, local: bool = False):
+def _chunk_map(args):
     """``map`` for the chunks of a long offline session: in this process, in forked
-    children (``--workers``), or on Dask (``--scheduler``, or no fork). ``local``: a map
-    for work that must stay on this machine (PCM's cameras): never Dask."""
+    children (``--workers``), or on Dask (``--scheduler``, or no fork)."""
     if args.workers < 1:
         from freecap_graph.io.errors import InputError
         raise InputError("--workers", str(args.workers), "must be at least 1")
@@ -46,7 +45,7 @@ def _chunk_map(args, local: bool = False):
     if args.mode != "offline" or (args.workers == 1 and not args.scheduler):
         yield map
         return
-    if local or (not args.scheduler and can_fork()):
+    if not args.scheduler and can_fork():
         yield fork_map(args.workers)
         return
     from freecap_graph.distributed.cluster import batch_client, client_map, quiet_dask_logs
@@ -108,10 +107,10 @@ def run(args) -> int:
         raise InputError(args.session, "ground_truth", "--oracle needs a session with ground truth")
     quiet = logging.getLogger().level > logging.INFO
     bar = tqdm(desc=f"{args.mode} graph", unit="step", disable=quiet)
-    with _chunk_map(args) as map_fn, _chunk_map(args, local=True) as local_map:
+    with _chunk_map(args) as map_fn:
         result = run_pipeline(session, args.mode, params,
                               progress=lambda stage, n: bar.update(n), oracle=args.oracle,
-                              map_fn=map_fn, local_map=local_map)
+                              map_fn=map_fn, workers=args.workers if args.mode == "offline" else 1)
     bar.close()
     report = None
     if session.ground_truth is not None:

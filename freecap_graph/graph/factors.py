@@ -115,17 +115,20 @@ _ZERO3 = np.zeros(3)
 
 def constant_velocity_factor(k0: int, k1: int, k2: int, t: tuple[float, float, float],
                              sigma_accel_mps2: float, *, noise_model=None,
-                             linearization_point: gtsam.Values | None = None
+                             linearization_point: gtsam.Values | None = None,
+                             accel_at_point_mps2: np.ndarray | None = None
                              ) -> gtsam.LinearContainerFactor:
     """Linear 3-frame constant-velocity factor on Point3 keys (exact: Point3 is a vector
     space). Residual: the finite-difference acceleration, sigma in m/s^2.
 
     ``noise_model`` (the isotropic sigma model, to share between factors) and
-    ``linearization_point`` (any Values holding zeros at the three keys: the factor keeps
-    only its own keys) are for bulk building; both default to fresh ones."""
+    ``linearization_point`` (any Values holding the three keys: the factor keeps only its
+    own) are for bulk building; both default to fresh ones (zeros). A point that is not
+    zero at the keys needs ``accel_at_point_mps2``, the residual (3,) there."""
     c0, c1, c2 = constant_velocity_coeffs(*t)
     nm = noise_model or gtsam.noiseModel.Isotropic.Sigma(3, sigma_accel_mps2)
-    jf = gtsam.JacobianFactor(k0, c0 * _EYE3, k1, c1 * _EYE3, k2, c2 * _EYE3, _ZERO3, nm)
+    b = _ZERO3 if accel_at_point_mps2 is None else -np.asarray(accel_at_point_mps2, float)
+    jf = gtsam.JacobianFactor(k0, c0 * _EYE3, k1, c1 * _EYE3, k2, c2 * _EYE3, b, nm)
     lin = linearization_point
     if lin is None:
         lin = gtsam.Values()
@@ -135,26 +138,31 @@ def constant_velocity_factor(k0: int, k1: int, k2: int, t: tuple[float, float, f
 
 
 def add_joint_smoothness(graph, p: int, k_idx: np.ndarray, t_s: np.ndarray,
-                         params: GraphParams, zeros: gtsam.Values | None = None) -> int:
+                         params: GraphParams, values: gtsam.Values | None = None,
+                         X: np.ndarray | None = None) -> int:
     """Constant velocity along each joint's chain over consecutive states ``k_idx``.
-    ``zeros``: a shared linearization point already holding zeros at the person's joint
-    keys (default: one made here)."""
+    ``values`` (holding the person's joints, X (n, 24, 3) at ``k_idx``) is used as the
+    factors' linearization point; default: zeros, made here."""
     n = 0
     sig = params.joint_smoothness.sigma_per_joint()
     models = {float(x): gtsam.noiseModel.Isotropic.Sigma(3, float(x)) for x in set(sig.tolist())}
     table = keys.joint_key_table(p, k_idx)
-    if zeros is None:
-        zeros = gtsam.Values()  # one shared linearization point (zeros) for the person's keys
+    if values is None:
+        values = gtsam.Values()  # one shared linearization point (zeros) for the person's keys
         for row in table:
             for k in row:
-                zeros.insert(k, _ZERO3)
+                values.insert(k, _ZERO3)
+        X = np.zeros((len(k_idx), 24, 3))
     for i in range(len(k_idx) - 2):
         ts = (float(t_s[k_idx[i]]), float(t_s[k_idx[i + 1]]), float(t_s[k_idx[i + 2]]))
+        c0, c1, c2 = constant_velocity_coeffs(*ts)
+        acc = c0 * X[i] + c1 * X[i + 1] + c2 * X[i + 2]         # (24, 3) at the point
         r0, r1, r2 = table[i], table[i + 1], table[i + 2]
         for j in range(24):
             s = float(sig[j])
             graph.add(constant_velocity_factor(r0[j], r1[j], r2[j], ts, s,
-                                               noise_model=models[s], linearization_point=zeros))
+                                               noise_model=models[s], linearization_point=values,
+                                               accel_at_point_mps2=acc[j]))
             n += 1
     return n
 
@@ -248,8 +256,9 @@ def landmark_factor(landmark: int, joint_keys: list[int], weights: np.ndarray,
     is a vector space.
 
     ``noise_model`` (an isotropic model of ``sigma_m``, shared) and ``linearization_point``
-    (any Values holding zeros at the keys: the factor keeps only its own) are for bulk
-    building, as in ``constant_velocity_factor``; both default to fresh ones."""
+    (any Values at which the relation holds exactly, e.g. zeros, or initial values with
+    the landmark at its joints' combination: the factor keeps only its own keys) are for
+    bulk building, as in ``constant_velocity_factor``; both default to fresh ones."""
     nm = noise_model or gtsam.noiseModel.Isotropic.Sigma(3, sigma_m)
     if len(joint_keys) == 1:
         jf = gtsam.JacobianFactor(landmark, _EYE3, joint_keys[0], -float(weights[0]) * _EYE3,

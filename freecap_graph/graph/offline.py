@@ -150,32 +150,46 @@ def camera_seen_states(problem: GraphProblem, params: GraphParams,
     return seen
 
 
-def build_graph(problem: GraphProblem, params: GraphParams,
-                init_joints: list[np.ndarray] | None = None,
-                init_wTc: list[np.ndarray] | None = None,
-                drop: frozenset[tuple[int, int]] = frozenset()) -> BuiltGraph:
-    """Assemble factors and initial values.
+@dataclass
+class PeopleGraph:
+    """The camera-free part of a graph (``build_people``): joint variables, LiDAR priors,
+    joint smoothness and bone lengths (LiDAR bone vectors too with scope ``all``). Built
+    from the LiDAR alone, so it can be built while PCM runs; ``build_graph`` consumes it
+    (extends its graph and values in place).
 
-    Args:
-        init_joints: optional per-person (n, 24, 3) initial joints on ``person_states``.
-        init_wTc: optional per-camera (K, 4, 4) initial poses.
-        drop: (camera index, person index) pairs whose reprojections are left out.
+    Attributes:
+        graph, values: the factors and initial joints so far.
+        person_states, person_init: per person, (n,) states and (n, 24, 3) initial joints.
+        counts: factors by kind.
     """
-    graph = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
-    noise = F.NoiseCache(params.reprojection.huber_k)
-    t_s = problem.timestamps_s
+
+    graph: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    person_states: list[np.ndarray]
+    person_init: list[np.ndarray]
+    counts: dict[str, int]
+
+
+def _lidar_sigmas(problem: GraphProblem, params: GraphParams, p: int, k_idx: np.ndarray):
+    range_m = np.linalg.norm(np.nan_to_num(problem.lidar_kp[p, k_idx, :, :2]), axis=-1)
+    return F.lidar_sigma_m(problem.lidar_conf[p, k_idx], range_m,
+                           problem.num_points[p, k_idx][:, None], params)
+
+
+def build_people(problem: GraphProblem, params: GraphParams,
+                 init_joints: list[np.ndarray] | None = None) -> PeopleGraph:
+    """Joint variables and the camera-free factors of every person. Reads only the
+    problem's LiDAR fields (a problem with no camera gives the same part)."""
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     counts = dict(lidar=0, lidar_bone=0, smooth=0, bone=0, reproj=0, landmark=0, cam_chain=0,
                   cam_prior=0)
     p_states, p_init = initial_joints(problem)
     if init_joints is not None:
         p_init = init_joints
+    noise = F.NoiseCache(params.reprojection.huber_k)
+    t_s = problem.timestamps_s
     lengths = bone_lengths_m(problem)
     bones = SMPL24.bones
-    range_m = np.linalg.norm(np.nan_to_num(problem.lidar_kp[..., :2]), axis=-1)
-    seen = camera_seen_states(problem, params, drop)
-    zeros = gtsam.Values()  # one linearization point shared by every linear factor
-    bone_spans: dict[tuple[int, int], tuple[int, int]] = {}
     for p in range(problem.num_people):
         k_idx = p_states[p]
         if k_idx.size == 0:
@@ -183,25 +197,61 @@ def build_graph(problem: GraphProblem, params: GraphParams,
         for row, X0 in zip(keys.joint_key_table(p, k_idx), p_init[p]):
             for j in range(24):
                 values.insert(row[j], X0[j])
-                zeros.insert(row[j], _ZERO3)
-        sig = F.lidar_sigma_m(problem.lidar_conf[p, k_idx], range_m[p, k_idx],
-                              problem.num_points[p, k_idx][:, None], params)
+        sig = _lidar_sigmas(problem, params, p, k_idx)
         counts["lidar"] += F.add_lidar_priors(graph, p, k_idx, problem.lidar_kp[p, k_idx], sig,
                                               noise)
         if params.lidar.bone_vector_scope == "all":
             counts["lidar_bone"] += F.add_lidar_bone_vectors(
                 graph, p, k_idx, problem.lidar_kp[p, k_idx], sig, bones, params, noise)
-        else:  # state by state, so the outlier pass can take a state's vectors out again
-            for i in np.flatnonzero(seen[p, k_idx]):
-                a = graph.size()
-                counts["lidar_bone"] += F.add_lidar_bone_vectors(
-                    graph, p, k_idx[i:i + 1], problem.lidar_kp[p, k_idx[i:i + 1]], sig[i:i + 1],
-                    bones, params, noise)
-                bone_spans[(p, int(k_idx[i]))] = (a, graph.size())
-        counts["smooth"] += F.add_joint_smoothness(graph, p, k_idx, t_s, params, zeros)
+        counts["smooth"] += F.add_joint_smoothness(graph, p, k_idx, t_s, params, values,
+                                                   np.asarray(p_init[p], float))
         if params.bones.enabled:
             counts["bone"] += F.add_bone_lengths(graph, p, k_idx, lengths[p], bones,
                                                  params.bones.sigma_m, noise)
+    return PeopleGraph(graph, values, list(p_states), list(p_init), counts)
+
+
+def build_graph(problem: GraphProblem, params: GraphParams,
+                init_joints: list[np.ndarray] | None = None,
+                init_wTc: list[np.ndarray] | None = None,
+                drop: frozenset[tuple[int, int]] = frozenset(),
+                people: PeopleGraph | None = None) -> BuiltGraph:
+    """Assemble factors and initial values.
+
+    Args:
+        init_joints: optional per-person (n, 24, 3) initial joints on ``person_states``.
+        init_wTc: optional per-camera (K, 4, 4) initial poses.
+        drop: (camera index, person index) pairs whose reprojections are left out.
+        people: the camera-free part, built beforehand by ``build_people`` on this
+            problem's LiDAR (consumed); default: built here.
+
+    Order: the camera-free part, then LiDAR bone vectors where a camera sees the person
+    (scope ``camera_states``, state by state so the outlier pass can take them out), then
+    each camera's pose variables, landmarks, smoothness, priors and reprojections.
+
+    (Building half of the people in a forked child does not pay: GTSAM's text
+    serialization of the child's factors took longer than building them, 5.2 s + 4.7 s
+    to send 344k factors vs 4.1 s to build them, measured on the 60 s, 10-person session.)
+    """
+    if people is None:
+        people = build_people(problem, params, init_joints)
+    graph, values, counts = people.graph, people.values, dict(people.counts)
+    p_states, p_init = people.person_states, people.person_init
+    if len(p_states) != problem.num_people:
+        raise ValueError(f"people part has {len(p_states)} people, the problem {problem.num_people}")
+    noise = F.NoiseCache(params.reprojection.huber_k)
+    t_s = problem.timestamps_s
+    seen = camera_seen_states(problem, params, drop)
+    bone_spans: dict[tuple[int, int], tuple[int, int]] = {}
+    if params.lidar.bone_vector_scope != "all":
+        for p in range(problem.num_people):
+            k_idx = p_states[p]
+            for i in np.flatnonzero(seen[p, k_idx]) if k_idx.size else ():
+                a, kk = graph.size(), k_idx[i:i + 1]
+                counts["lidar_bone"] += F.add_lidar_bone_vectors(
+                    graph, p, kk, problem.lidar_kp[p, kk], _lidar_sigmas(problem, params, p, kk),
+                    SMPL24.bones, params, noise)
+                bone_spans[(p, int(k_idx[i]))] = (a, graph.size())
     c_states, observable, obs_points = [], [], []
     reproj_spans: dict[tuple[int, int], tuple[int, int]] = {}
     min_conf = params.reprojection.min_conf
@@ -243,11 +293,12 @@ def build_graph(problem: GraphProblem, params: GraphParams,
                         landmarks_added.add(lk)
                         js = np.flatnonzero(cam.weights[m])
                         values.insert(lk, X[i, m])
-                        zeros.insert(lk, _ZERO3)
                         sl = max(float(cam.offset_m[m]), params.reprojection.min_landmark_sigma_m)
+                        # linearized at the initial values, where the relation holds (the
+                        # landmark starts at its joints' combination), so no zeros are kept
                         graph.add(F.landmark_factor(
                             lk, [table[i][int(j)] for j in js], cam.weights[m, js], sl,
-                            noise_model=noise.iso(3, sl), linearization_point=zeros))
+                            noise_model=noise.iso(3, sl), linearization_point=values))
                         counts["landmark"] += 1
             pending.append((p, pk, k_idx, kp[..., :2], sig))
             for i in np.flatnonzero(ok.any(-1)):
@@ -385,10 +436,12 @@ def association_residuals_px(problem: GraphProblem, joints: np.ndarray,
 
 def solve_offline(problem: GraphProblem, params: GraphParams = GraphParams(), *,
                   marginals: bool = False,
-                  progress: Callable[[int, float], None] | None = None) -> GraphSolution:
-    """Smooth a full session. Never raises on an unobservable camera: it is flagged."""
+                  progress: Callable[[int, float], None] | None = None,
+                  people: PeopleGraph | None = None) -> GraphSolution:
+    """Smooth a full session. Never raises on an unobservable camera: it is flagged.
+    ``people``: the camera-free part built beforehand (``build_people``), consumed."""
     t0 = time.perf_counter()
-    built = build_graph(problem, params)
+    built = build_graph(problem, params, people=people)
     t_build = time.perf_counter() - t0
     stats: dict = {"factors": dict(built.counts), "variables": built.values.size()}
     log.info("graph: %d variables, %s", built.values.size(), built.counts)

@@ -17,7 +17,7 @@ import numpy as np
 
 from freecap_graph.core.types import Association, CameraTrajectory, JointEstimates, Session
 from freecap_graph.graph.chunked import ChunkParams, MapFn, plan_chunks, solve_chunked
-from freecap_graph.graph.offline import GraphSolution, solve_offline
+from freecap_graph.graph.offline import GraphSolution, build_people, solve_offline
 from freecap_graph.graph.params import CameraPrior, GraphParams
 from freecap_graph.graph.problem import GraphProblem, build_problem
 from freecap_graph.graph.timing import interpolate_poses
@@ -197,11 +197,12 @@ def _ticking(map_fn: MapFn, progress: Callable[[int], None] | None) -> MapFn:
 
 def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineParams,
           offs: dict[str, float], progress: Callable[[int], None] | None = None,
-          map_fn: MapFn = map
+          map_fn: MapFn = map, people=None
           ) -> tuple[JointEstimates, JointEstimates | None, dict, dict, np.ndarray | None, dict]:
     """Run the graph in ``mode`` on an assembled problem. ``map_fn`` solves the chunks of a
     long offline session (``map``: one after another in this process; an executor's
-    ``map`` in parallel)."""
+    ``map`` in parallel). ``people``: a session solved whole may come with its
+    camera-free graph part built already (``graph.offline.build_people``)."""
     cids = tuple(c.camera_id for c in problem.cameras)
     if mode == "offline":
         chunks = plan_chunks(problem.timestamps_s, params.chunking) if params.chunking else ()
@@ -217,7 +218,8 @@ def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineP
                                 map_fn=_ticking(map_fn, progress))
         else:
             sol: GraphSolution = solve_offline(
-                problem, params.graph, progress=(lambda it, e: progress(1)) if progress else None)
+                problem, params.graph, progress=(lambda it, e: progress(1)) if progress else None,
+                people=people)
         joints = JointEstimates(problem.timestamps_s, problem.track_ids, sol.joints_w)
         at_cam, at_states = _trajectories(session, problem, cids, sol.camera_wTc, sol.camera_valid, offs)
         stats = dict(sol.stats)
@@ -240,11 +242,11 @@ def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineP
 def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParams = PipelineParams(),
                  progress: Callable[[str, int], None] | None = None,
                  oracle: bool = False, map_fn: MapFn = map,
-                 local_map: MapFn = map) -> PipelineResult:
+                 workers: int = 1) -> PipelineResult:
     """The whole backend on one session. ``oracle`` replaces PCM by ground truth;
-    ``map_fn`` runs the chunks of a long offline session (see ``solve``); ``local_map``
-    runs offline PCM's cameras (``core.forked.fork_map``: in parallel, without shipping
-    the session anywhere)."""
+    ``map_fn`` runs the chunks of a long offline session (see ``solve``); ``workers``
+    local processes run offline PCM's cameras (forked children, so the session is not
+    copied; ``core.forked``)."""
     timings = {}
     t0 = time.perf_counter()
     if mode == "online" and not oracle:
@@ -269,19 +271,36 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
             timings["smpl_s"] = time.perf_counter() - t2
         return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs,
                               res.latency_ms, timings, stats, smpl)
+    people = None
     if oracle:
         assoc, traj, offs = oracle_inputs(session)
         gparams = oracle_params(params.graph)
     else:
-        assoc, traj, offs, _ = run_matching(session, params.pcm, local_map)
+        from freecap_graph.core.forked import Forked, can_fork, fork_map
+
         gparams = params.graph
+        lidar_t = session.lidar_people.timestamps_s
+        whole = mode == "offline" and (not params.chunking
+                                       or len(plan_chunks(lidar_t, params.chunking)) <= 1)
+        if workers > 1 and whole and can_fork():
+            # PCM's cameras in forked children while this process builds the camera-free
+            # part of the graph, which needs the LiDAR only (BENCHMARKS.md: offline time)
+            pending = Forked(lambda: run_matching(session, params.pcm, fork_map(workers))[:3],
+                             nice=0)
+            t2 = time.perf_counter()
+            people = build_people(make_problem(session, {}, {}, {}, gparams, cameras=()),
+                                  gparams)
+            timings["people_graph_s"] = time.perf_counter() - t2
+            assoc, traj, offs = pending.result(raise_errors=True)
+        else:
+            assoc, traj, offs, _ = run_matching(session, params.pcm, fork_map(workers))
     timings["matching_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     problem = make_problem(session, assoc, traj, offs, gparams)
     p = dataclasses.replace(params, graph=gparams)
     joints, newest, at_cam, at_states, lat, stats = solve(
         session, problem, mode, p, offs, (lambda n: progress("graph", n)) if progress else None,
-        map_fn)
+        map_fn, people)
     timings["graph_s"] = time.perf_counter() - t1
     unc = stats.pop("joint_sigma_m", None)
     smpl = None

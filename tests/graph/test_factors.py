@@ -168,6 +168,23 @@ class TestConstantVelocity:
         r = cv_residual(*xs, self.t, self.sigma)
         assert f.error(v) == pytest.approx(0.5 * r @ r, rel=1e-12)
 
+    def test_linearized_at_a_nonzero_point_is_the_same_factor(self):
+        # bulk building linearizes at the initial values (no Values of zeros to keep)
+        f, ks, xs, v = self._make()
+        rng = np.random.default_rng(RNG_SEED + 1)
+        point = gtsam.Values()
+        for k in ks:
+            point.insert(k, rng.normal(size=3))
+        c = F.constant_velocity_coeffs(*self.t)
+        acc = sum(ci * point.atPoint3(k) for ci, k in zip(c, ks))
+        g = F.constant_velocity_factor(*ks, self.t, self.sigma, linearization_point=point,
+                                       accel_at_point_mps2=acc)
+        assert g.error(v) == pytest.approx(f.error(v), rel=1e-10)
+        assert g.error(point) == pytest.approx(0.5 * (acc @ acc) / self.sigma ** 2, rel=1e-10)
+        a, b = f.linearize(v).jacobian(), g.linearize(v).jacobian()
+        np.testing.assert_allclose(b[0], a[0], rtol=1e-12)
+        np.testing.assert_allclose(b[1], a[1], rtol=1e-9, atol=1e-12)
+
     def test_uniform_steps_reduce_to_second_difference(self):
         c0, c1, c2 = F.constant_velocity_coeffs(0.0, 0.1, 0.2)
         np.testing.assert_allclose(np.array([c0, c1, c2]) * 0.01, [1, -2, 1], rtol=1e-12)
@@ -189,6 +206,63 @@ class TestConstantVelocity:
         np.testing.assert_allclose(A1, A2, rtol=1e-12)
         np.testing.assert_allclose(b1, b2, rtol=1e-9, atol=1e-12)
         assert f.error(v) == pytest.approx(cf.error(v), rel=1e-12)
+
+
+class TestLandmark:
+    """``landmark - sum_i w_i J_i = 0``: a COCO keypoint as an affine combination of two
+    SMPL joints (a LinearContainerFactor, checked against its reference residual and an
+    equivalent CustomFactor)."""
+
+    w = np.array([0.7, 0.3])
+    sigma = 0.01
+
+    def _make(self, **kw):
+        rng = np.random.default_rng(RNG_SEED)
+        lk = keys.landmark_key(1, 5, 3)
+        jk = [keys.joint_key(1, 1, 3), keys.joint_key(1, 4, 3)]
+        v = gtsam.Values()
+        for k in (lk, *jk):
+            v.insert(k, rng.normal(size=3))
+        return F.landmark_factor(lk, jk, self.w, self.sigma, **kw), lk, jk, v
+
+    def _residual(self, lk, jk, v):
+        return v.atPoint3(lk) - self.w[0] * v.atPoint3(jk[0]) - self.w[1] * v.atPoint3(jk[1])
+
+    def test_zero_where_the_relation_holds_and_reference_elsewhere(self):
+        f, lk, jk, v = self._make()
+        r = self._residual(lk, jk, v)
+        assert f.error(v) == pytest.approx(0.5 * (r @ r) / self.sigma ** 2, rel=1e-12)
+        v.update(lk, self.w[0] * v.atPoint3(jk[0]) + self.w[1] * v.atPoint3(jk[1]))
+        assert f.error(v) < 1e-20
+
+    def test_linearisation_matches_custom_factor(self):
+        f, lk, jk, v = self._make()
+
+        def err(this, values, H):
+            if H is not None:
+                H[0], H[1], H[2] = np.eye(3), -self.w[0] * np.eye(3), -self.w[1] * np.eye(3)
+            return self._residual(lk, jk, values)
+
+        cf = gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, self.sigma), [lk, *jk], err)
+        A1, b1 = f.linearize(v).jacobian()
+        A2, b2 = cf.linearize(v).jacobian()
+        np.testing.assert_allclose(A1, A2, rtol=1e-12)
+        np.testing.assert_allclose(b1, b2, rtol=1e-9, atol=1e-9)
+
+    def test_linearized_at_initial_values_where_it_holds_is_the_same_factor(self):
+        # bulk building passes the initial values, the landmark at its joints' combination
+        f, lk, jk, v = self._make()
+        point = gtsam.Values(v)
+        point.update(lk, self.w[0] * v.atPoint3(jk[0]) + self.w[1] * v.atPoint3(jk[1]))
+        g = F.landmark_factor(lk, jk, self.w, self.sigma,
+                              noise_model=gtsam.noiseModel.Isotropic.Sigma(3, self.sigma),
+                              linearization_point=point)
+        assert g.error(point) < 1e-20
+        assert g.error(v) == pytest.approx(f.error(v), rel=1e-10)
+
+    def test_more_than_two_joints_is_an_error(self):
+        with pytest.raises(ValueError, match="one or two"):
+            F.landmark_factor(1, [2, 3, 4], np.ones(3) / 3, 0.01)
 
 
 def test_lidar_sigma_grows_with_range_and_fewer_points():

@@ -113,3 +113,4 @@ def test_dropping_associations_from_a_built_graph_equals_building_without_them()
     for a, b in zip(removed.observable, rebuilt.observable):
         np.testing.assert_array_equal(a, b)
     assert removed.observable[1][:4].all() and not removed.observable[1][4:].any()
+
