@@ -24,10 +24,11 @@ def register(sub) -> None:
                    help="SESSION is a folder of window sessions (w000, w001, ...: "
                         "'freecap simulate --window-s'); solve each, stitch by track id "
                         "(offline only; memory flat in session length)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="offline: processes for PCM's cameras and for the chunks of a long "
-                        "session (see 'chunking' in the pipeline config); forked children "
-                        "(a local Dask cluster where fork is not available)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="offline: processes for PCM's cameras (beside the graph build) and "
+                        "for the chunks of a long session (see 'chunking' in the pipeline "
+                        "config); forked children, or a local Dask cluster where fork is not "
+                        "available (default: the cores this process may use)")
     p.add_argument("--scheduler", default=None,
                    help="offline: solve the chunks on this Dask scheduler (tcp://HOST:PORT)")
     p.set_defaults(func=run)
@@ -37,10 +38,13 @@ def register(sub) -> None:
 def _chunk_map(args):
     """``map`` for the chunks of a long offline session: in this process, in forked
     children (``--workers``), or on Dask (``--scheduler``, or no fork)."""
+    from freecap_graph.core.forked import can_fork, fork_map, usable_cores
+
+    if args.workers is None:
+        args.workers = usable_cores()
     if args.workers < 1:
         from freecap_graph.io.errors import InputError
         raise InputError("--workers", str(args.workers), "must be at least 1")
-    from freecap_graph.core.forked import can_fork, fork_map
 
     if args.mode != "offline" or (args.workers == 1 and not args.scheduler):
         yield map

@@ -21,6 +21,14 @@ def can_fork() -> bool:
     return hasattr(os, "fork")
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (at least 1)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 class ChildError(RuntimeError):
     """A forked child raised; the message carries its traceback."""
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import os
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -35,10 +34,9 @@ def quiet_dask_logs(level: int = logging.WARNING) -> None:
 
 def default_workers() -> int:
     """Worker processes for a local cluster: the cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+    from freecap_graph.core.forked import usable_cores
+
+    return usable_cores()
 
 
 async def _identity(address: str, timeout_s: float) -> dict:

@@ -30,6 +30,15 @@ def _qsigma(s: float) -> float:
     return math.exp(round(math.log(s) / _LOG_STEP) * _LOG_STEP)
 
 
+def _qsigmas(s: np.ndarray) -> np.ndarray:
+    """``_qsigma`` of every finite entry (vectorised; others are returned as they are)."""
+    s = np.asarray(s, float)
+    out = s.copy()
+    ok = np.isfinite(s) & (s > 0)
+    out[ok] = np.exp(np.round(np.log(s[ok]) / _LOG_STEP) * _LOG_STEP)
+    return out
+
+
 class NoiseCache:
     """Memoised noise models, keyed by kind and quantised sigma."""
 
@@ -45,12 +54,41 @@ class NoiseCache:
         return m
 
     def robust_px(self, sigma_px: float):
-        k = ("huber", _qsigma(sigma_px))
+        return self._robust_q(_qsigma(sigma_px))
+
+    def _robust_q(self, q: float):
+        k = ("huber", q)
         m = self._cache.get(k)
         if m is None:
             m = self._cache[k] = gtsam.noiseModel.Robust.Create(
-                self._huber, gtsam.noiseModel.Isotropic.Sigma(2, k[1]))
+                self._huber, gtsam.noiseModel.Isotropic.Sigma(2, q))
         return m
+
+    def _iso_q(self, dim: int, q: float):
+        k = ("iso", dim, q)
+        m = self._cache.get(k)
+        if m is None:
+            m = self._cache[k] = gtsam.noiseModel.Isotropic.Sigma(dim, q)
+        return m
+
+    def iso_many(self, dim: int, sigmas: np.ndarray) -> np.ndarray:
+        """Object array of ``iso(dim, s)`` for every entry (NaN/inf entries: None)."""
+        return self._many(sigmas, lambda q: self._iso_q(dim, q))
+
+    def robust_px_many(self, sigmas_px: np.ndarray) -> np.ndarray:
+        """Object array of ``robust_px(s)`` for every entry (NaN/inf entries: None)."""
+        return self._many(sigmas_px, self._robust_q)
+
+    @staticmethod
+    def _many(sigmas: np.ndarray, make) -> np.ndarray:
+        q = _qsigmas(sigmas)
+        out = np.full(q.shape, None, dtype=object)
+        ok = np.isfinite(q) & (q > 0)
+        uniq, inv = np.unique(q[ok], return_inverse=True)
+        models = np.empty(len(uniq), dtype=object)
+        models[:] = [make(float(u)) for u in uniq]
+        out[ok] = models[inv]
+        return out
 
 
 def lidar_sigma_m(conf: np.ndarray, range_m: np.ndarray, num_points: np.ndarray,
@@ -70,36 +108,43 @@ def add_lidar_priors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarra
     n = 0
     table = keys.joint_key_table(p, k_idx, kp.shape[1])
     ok = np.isfinite(sigma_m) & np.isfinite(kp[..., 0])
+    models = noise.iso_many(3, np.where(ok, sigma_m, np.nan))
     for i, j in zip(*np.nonzero(ok)):
-        graph.add(gtsam.PriorFactorPoint3(table[i][j], kp[i, j],
-                                          noise.iso(3, float(sigma_m[i, j]))))
+        graph.add(gtsam.PriorFactorPoint3(table[i][j], kp[i, j], models[i, j]))
         n += 1
     return n
 
 
 def add_lidar_bone_vectors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarray,
                            kp: np.ndarray, sigma_abs_m: np.ndarray, bones, params: GraphParams,
-                           noise: NoiseCache, at: np.ndarray | None = None) -> int:
+                           noise: NoiseCache, at: np.ndarray | None = None,
+                           spans: dict[tuple[int, int], tuple[int, int]] | None = None) -> int:
     """LiDAR bone vectors: ``BetweenFactorPoint3(J_parent, J_child, z_child - z_parent)``.
     The sigma is ``bone_vector_sigma_m`` scaled like the absolute sigma of the child
     (confidence, range, point count): ``sigma_abs * bone_vector_sigma_m / sigma_m``.
-    ``at``: optional (n,) bool, the states (rows of ``k_idx``) that get them."""
+    ``at``: optional (n,) bool, the states (rows of ``k_idx``) that get them. ``spans``:
+    if given, receives (p, state) -> (first, stop) graph indices of each state's vectors."""
     lp = params.lidar
     if lp.bone_vector_sigma_m <= 0:
         return 0
     ratio = lp.bone_vector_sigma_m / lp.sigma_m
-    n = 0
+    ba = np.asarray([a for a, _ in bones])
+    bc = np.asarray([c for _, c in bones])
+    sb = np.maximum(sigma_abs_m[:, ba], sigma_abs_m[:, bc]) * ratio            # (n, B)
+    ok = np.isfinite(kp[:, ba, 0]) & np.isfinite(kp[:, bc, 0]) & np.isfinite(sb)
+    if at is not None:
+        ok &= np.asarray(at, bool)[:, None]
+    d = kp[:, bc] - kp[:, ba]                                                    # (n, B, 3)
+    models = noise.iso_many(3, np.where(ok, sb, np.nan))
     table = keys.joint_key_table(p, k_idx, kp.shape[1])
-    for i in range(len(k_idx)):
-        if at is not None and not at[i]:
-            continue
-        row, sa, fin = table[i], sigma_abs_m[i], np.isfinite(kp[i, :, 0])
-        for a, c in bones:
-            s = max(sa[a], sa[c]) * ratio
-            if fin[a] and fin[c] and np.isfinite(s):
-                graph.add(gtsam.BetweenFactorPoint3(row[a], row[c], kp[i, c] - kp[i, a],
-                                                    noise.iso(3, float(s))))
-                n += 1
+    n = 0
+    for i in np.flatnonzero(ok.any(-1) if at is None else np.asarray(at, bool)):
+        first, row = graph.size(), table[i]
+        for b in np.flatnonzero(ok[i]):
+            graph.add(gtsam.BetweenFactorPoint3(row[ba[b]], row[bc[b]], d[i, b], models[i, b]))
+            n += 1
+        if spans is not None:
+            spans[(p, int(k_idx[i]))] = (first, graph.size())
     return n
 
 
@@ -281,12 +326,10 @@ def add_reprojections(graph, c: int, point_keys: np.ndarray, k_idx: np.ndarray, 
     """Projection factors of camera c: point_keys (n, M) (joint or landmark keys),
     uv (n, M, 2), sigma_px (n, M) (inf = skip)."""
     n = 0
-    for i, k in enumerate(k_idx):
-        ck = keys.camera_key(c, int(k))
-        for m in range(point_keys.shape[1]):
-            s = sigma_px[i, m]
-            if np.isfinite(s):
-                graph.add(gtsam.GenericProjectionFactorCal3_S2(
-                    uv[i, m], noise.robust_px(float(s)), ck, int(point_keys[i, m]), cal))
-                n += 1
+    models = noise.robust_px_many(sigma_px)
+    pk = point_keys.tolist()
+    for i, m in zip(*np.nonzero(np.isfinite(sigma_px))):
+        graph.add(gtsam.GenericProjectionFactorCal3_S2(
+            uv[i, m], models[i, m], keys.camera_key(c, int(k_idx[i])), pk[i][m], cal))
+        n += 1
     return n

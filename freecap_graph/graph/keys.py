@@ -87,6 +87,18 @@ def landmark_key(p: int, k: int, t: int) -> int:
     return _sym(LANDMARK_CHAR, (p << 40) | (k << _T_BITS) | t)
 
 
+def landmark_key_table(p: int, t_idx, num_keypoints: int) -> list[list[int]]:
+    """``table[i][k] == landmark_key(p, k, t_idx[i])``, as plain ints (range-checked once,
+    like ``joint_key_table``)."""
+    t_list = [int(t) for t in t_idx]
+    _check("p", p, 16)
+    _check("k", num_keypoints - 1, 8)
+    for t in (min(t_list, default=0), max(t_list, default=0)):
+        _check("t", t, _T_BITS)
+    base = (ord(LANDMARK_CHAR) << _CHAR_SHIFT) | (p << 40)
+    return [[base | (k << _T_BITS) | t for k in range(num_keypoints)] for t in t_list]
+
+
 def velocity_key(p: int, j: int, t: int) -> int:
     _check("p", p, 16)
     _check("j", j, 8)

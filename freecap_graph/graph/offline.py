@@ -246,12 +246,11 @@ def build_graph(problem: GraphProblem, params: GraphParams,
     if params.lidar.bone_vector_scope != "all":
         for p in range(problem.num_people):
             k_idx = p_states[p]
-            for i in np.flatnonzero(seen[p, k_idx]) if k_idx.size else ():
-                a, kk = graph.size(), k_idx[i:i + 1]
+            if k_idx.size:
                 counts["lidar_bone"] += F.add_lidar_bone_vectors(
-                    graph, p, kk, problem.lidar_kp[p, kk], _lidar_sigmas(problem, params, p, kk),
-                    SMPL24.bones, params, noise)
-                bone_spans[(p, int(k_idx[i]))] = (a, graph.size())
+                    graph, p, k_idx, problem.lidar_kp[p, k_idx],
+                    _lidar_sigmas(problem, params, p, k_idx), SMPL24.bones, params, noise,
+                    at=seen[p, k_idx], spans=bone_spans)
     c_states, observable, obs_points = [], [], []
     reproj_spans: dict[tuple[int, int], tuple[int, int]] = {}
     min_conf = params.reprojection.min_conf
@@ -282,12 +281,13 @@ def build_graph(problem: GraphProblem, params: GraphParams,
             sig = np.where(ok, sig, np.inf)
             pk = np.zeros(ok.shape, np.int64)
             table = keys.joint_key_table(p, k_idx)
+            ltable = keys.landmark_key_table(p, k_idx, ok.shape[1])
             for i, k in enumerate(k_idx):
                 for m in np.flatnonzero(ok[i]):
                     if one_hot[m]:
                         pk[i, m] = table[i][int(cam.smpl_idx[m])]
                         continue
-                    lk = keys.landmark_key(p, m, int(k))
+                    lk = ltable[i][m]
                     pk[i, m] = lk
                     if lk not in landmarks_added:
                         landmarks_added.add(lk)

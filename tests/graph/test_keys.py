@@ -1,4 +1,5 @@
 import gtsam
+import numpy as np
 import pytest
 
 from freecap_graph.graph import keys
@@ -58,3 +59,13 @@ def test_joint_key_table_matches_joint_key_and_checks_ranges():
         keys.joint_key_table(2**16, [0])
     with pytest.raises(keys.KeyError_):
         keys.joint_key_table(0, [2**32])
+
+
+def test_landmark_key_table_matches_landmark_key_and_checks_ranges():
+    t = np.array([0, 5, 2**20])
+    table = keys.landmark_key_table(4, t, 17)
+    assert table == [[keys.landmark_key(4, k, int(ti)) for k in range(17)] for ti in t]
+    with pytest.raises(keys.KeyError_):
+        keys.landmark_key_table(4, [2**32], 17)
+    with pytest.raises(keys.KeyError_):
+        keys.landmark_key_table(4, [0], 257)
