@@ -80,39 +80,33 @@ class PipelineResult:
 
 
 def fit_smpl(joints: JointEstimates, rate_hz: float, params: PipelineParams,
-             progress: Callable[[int], None] | None = None, workers: int = 1) -> dict:
+             progress: Callable[[int], None] | None = None) -> dict:
     """SMPL solver per LiDAR track over its estimated span (gaps bridged by the solver).
-    The tracks are independent: ``workers`` forked children fit them in parallel."""
+
+    In this process: fitting the tracks in two forked children was slower (35.1 s vs
+    15.1 s for 10 people x 60 s, BENCHMARKS.md), the solver's BLAS already uses both cores.
+    """
     from freecap_graph.body.model import load_body_model
     from freecap_graph.body.solver import solve_smpl
-    from freecap_graph.core.forked import fork_map
 
     model = load_body_model(params.body_model)
-    spans = []
-    for p, tid in enumerate(joints.track_ids):
-        idx = np.flatnonzero(np.isfinite(joints.joints_w[p]).all((-1, -2)))
-        if idx.size >= 3:
-            spans.append((p, int(tid), int(idx[0]), int(idx[-1]) + 1))
-
-    def fit(span):
-        p, tid, a, b = span
-        f = solve_smpl(joints.joints_w[p, a:b], None, model, params.smpl, regressor="auto",
-                       rate_hz=rate_hz)
-        return {"poses": f.theta.reshape(b - a, 72), "betas": f.beta, "trans": f.trans,
-                "mocap_framerate": np.float64(rate_hz), "gender": np.array("neutral"),
-                "model": np.array(model.name), "frame_index": np.arange(a, b),
-                "timestamps_s": joints.timestamps_s[a:b],
-                "residual_joint_mm": f.residual_joint_mm}
-
     out = {}
-    spans.sort(key=lambda sp: sp[2] - sp[3])       # longest first: the rounds balance
-    step = 2 * max(1, workers)      # a batch per round, so progress still ticks
-    for i in range(0, len(spans), step):
-        batch = spans[i:i + step]
-        for (_, tid, _, _), r in zip(batch, fork_map(workers)(fit, batch)):
-            out[tid] = r
-            if progress:
-                progress(1)
+    for p, tid in enumerate(joints.track_ids):
+        ok = np.isfinite(joints.joints_w[p]).all((-1, -2))
+        idx = np.flatnonzero(ok)
+        if idx.size < 3:
+            continue
+        a, b = idx[0], idx[-1] + 1
+        fit = solve_smpl(joints.joints_w[p, a:b], None, model, params.smpl, regressor="auto",
+                         rate_hz=rate_hz)
+        T = b - a
+        out[int(tid)] = {"poses": fit.theta.reshape(T, 72), "betas": fit.beta, "trans": fit.trans,
+                         "mocap_framerate": np.float64(rate_hz), "gender": np.array("neutral"),
+                         "model": np.array(model.name), "frame_index": np.arange(a, b),
+                         "timestamps_s": joints.timestamps_s[a:b],
+                         "residual_joint_mm": fit.residual_joint_mm}
+        if progress:
+            progress(1)
     return out
 
 
@@ -316,7 +310,7 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
     smpl = None
     if params.run_smpl:
         t2 = time.perf_counter()
-        smpl = fit_smpl(joints, session.lidar_rate_hz, params, workers=workers)
+        smpl = fit_smpl(joints, session.lidar_rate_hz, params)
         timings["smpl_s"] = time.perf_counter() - t2
     return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs, lat, timings,
                           stats, smpl, unc)
