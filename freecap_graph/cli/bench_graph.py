@@ -22,6 +22,46 @@ def register_graph(bench_sub) -> None:
     p.set_defaults(func=run_graph)
 
 
+def register_offline_time(bench_sub) -> None:
+    p = bench_sub.add_parser("offline-time", help="wall time of the offline pipeline on one "
+                                                  "session, by number of worker processes")
+    p.add_argument("--scene", default="humanm3_like")
+    p.add_argument("--persons", type=int, default=10)
+    p.add_argument("--cameras", type=int, default=4)
+    p.add_argument("--frames", type=int, default=600)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", default="1,2", help="comma list, run in this order")
+    p.add_argument("--smpl", action="store_true", help="include the SMPL fit")
+    p.add_argument("--config", default=None)
+    p.add_argument("--json", default=None)
+    p.set_defaults(func=run_offline_time)
+
+
+def run_offline_time(args) -> int:
+    from freecap_graph.graph.bench import time_offline
+    from freecap_graph.io.errors import InputError
+    from freecap_graph.pipeline.config import load_pipeline_params
+
+    try:
+        workers = [int(w) for w in args.workers.split(",")]
+    except ValueError:
+        raise InputError("--workers", args.workers, "expected a comma list of integers") from None
+    if not workers or min(workers) < 1:
+        raise InputError("--workers", args.workers, "every entry must be at least 1")
+    out = time_offline(args.scene, args.persons, args.cameras, args.frames, args.seed, workers,
+                       load_pipeline_params(args.config), args.smpl)
+    print(f"{out['duration_s']:.0f} s session, {args.persons} people, {args.cameras} cameras:")
+    for r in out["runs"]:
+        print(f"  workers {r['workers']}: {r['total_s']:.1f} s (matching {r['matching_s']:.1f}, "
+              f"graph {r['graph_s']:.1f}: build {r['graph_build_s']:.1f}, solve "
+              f"{r['graph_solve_s']:.1f}, {r['lm_iterations']} LM iterations"
+              + (f"; SMPL {r['smpl_s']:.1f}" if "smpl_s" in r else "") +
+              f") | MPJPE PS {r['mpjpe_ps_mm']:.1f} / PST {r['mpjpe_pst_mm']:.1f} mm, "
+              f"ATE {r['cam_ate_cm']:.1f} cm")
+    _write(out, args.json)
+    return 0
+
+
 def register_online(bench_sub) -> None:
     p = bench_sub.add_parser("online", help="fixed-lag online estimation vs offline smoothing")
     p.add_argument("--scene", default="humanm3_like")

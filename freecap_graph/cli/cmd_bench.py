@@ -50,6 +50,7 @@ def register(sub) -> None:
 
     bench_graph.register_graph(bench_sub)
     bench_graph.register_online(bench_sub)
+    bench_graph.register_offline_time(bench_sub)
     # components that land later register themselves here when present
     for mod, fn in (("freecap_graph.body.bench", "register_bench_smpl"),
                     ("freecap_graph.distributed.bench", "register_bench_batch")):

@@ -161,6 +161,32 @@ def offline_scaling(scene: str, persons: int, cameras: int, frames: int, seed: i
     return rows
 
 
+def time_offline(scene: str, persons: int, cameras: int, frames: int, seed: int,
+                 workers: list[int], params: PipelineParams = PipelineParams(),
+                 smpl: bool = False) -> dict:
+    """Wall time of the offline pipeline (PCM + graph, and the SMPL fit with ``smpl``) on
+    one simulated session, once per entry of ``workers``, in this process one after the
+    other (the simulation is not timed). Returns ``{"runs": [...]}`` with each run's stage
+    timings, solver statistics and accuracy."""
+    session = _simulate(scene, persons, cameras, frames, seed)
+    p = dataclasses.replace(params, run_smpl=smpl)
+    runs = []
+    for w in workers:
+        t0 = time.perf_counter()
+        r = run_pipeline(session, "offline", p, workers=w)
+        total = time.perf_counter() - t0
+        gs = r.graph_stats
+        runs.append({"workers": w, "total_s": total, **r.timings_s,
+                     "graph_build_s": gs.get("build_s"), "graph_solve_s": gs.get("solve_s"),
+                     "lm_iterations": gs.get("iterations"), "variables": gs.get("variables"),
+                     **_joint_metrics(session, r.joints.joints_w, r.joints.track_ids),
+                     **_cam_metrics(session, r.camera_trajectories)})
+        log.info("workers %d: %.1f s", w, total)
+    return {"scene": scene, "persons": persons, "cameras": cameras, "frames": frames,
+            "seed": seed, "duration_s": session.duration_s, "smpl": smpl, "runs": runs,
+            "peak_rss_mb": peak_rss_mb()}
+
+
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 

@@ -199,3 +199,18 @@ def test_track_person_by_points_majority_vote():
     labels = np.array([5, 5, 5, 7, 7, -1, 9])
     truth = np.array([2, 2, 3, -1, -1, 4, 1])
     assert track_person_by_points(labels, truth, np.array([5, 7, 9, 11])).tolist() == [2, -1, 1, -1]
+
+
+def test_bench_offline_time_gives_the_same_answer_with_one_or_two_workers(tmp_path):
+    out = tmp_path / "t.json"
+    r = _cli("bench", "offline-time", "--scene", "tiny", "--persons", "2", "--cameras", "2",
+             "--frames", "20", "--workers", "1,2", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    runs = json.loads(out.read_text())["runs"]
+    assert [x["workers"] for x in runs] == [1, 2]
+    assert all(x["total_s"] > 0 and x["graph_solve_s"] > 0 for x in runs)
+    assert runs[0]["mpjpe_ps_mm"] == runs[1]["mpjpe_ps_mm"] > 0
+    assert runs[0]["cam_ate_cm"] == runs[1]["cam_ate_cm"]
+    assert "people_graph_s" in runs[1] and "people_graph_s" not in runs[0]
+    bad = _cli("bench", "offline-time", "--workers", "0", "--frames", "20", "--scene", "tiny")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--workers" in bad.stderr
