@@ -35,13 +35,14 @@ effect ``streaming.decision_delay_frames`` frames after it was due, so a ~0.2 s 
 off the per-frame path; the delay is fixed, so the stream's output never depends on how
 long a decision took (``streaming.wait_for_decisions``; a live capture turns it off, and a
 decision not back in time then takes effect at the first frame after it is). The clock
-offset is estimated the same way (``background.py``). Online poses are solved only for the
+offset is estimated the same way (``core/forked.py``). Online poses are solved only for the
 camera frames nearest to a LiDAR frame (``streaming.pose_lidar_frames_only``): those are
 what a LiDAR-rate consumer uses.
 
 OptMatch runs on its frames as they arrive, so its votes are always current. At
 :meth:`StreamingPCM.finish` the decision is taken on all frames: the result equals
-:func:`~freecap_graph.matching.pcm.run_pcm` on the same data (tested). The matcher keeps
+:func:`~freecap_graph.matching.pcm.run_pcm` on the same data (tested);
+:meth:`StreamingPCM.summary` ends a stream without it. The matcher keeps
 every processed frame (for that final decision), so memory grows with the session length.
 """
 
@@ -74,6 +75,17 @@ from freecap_graph.matching.pcm import PcmCore, PcmResult
 from freecap_graph.matching.pnp import cTw_to_wTc
 
 logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class StreamSummary:
+    """Where a stream ended (:meth:`StreamingPCM.summary`): the associations in force and
+    the online clock-offset estimate (0 if its window never filled), without the
+    hindsight decision of :meth:`StreamingPCM.finish`."""
+
+    camera_id: str
+    associations: tuple[Association, ...]
+    time_offset_s: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,6 +168,7 @@ class StreamingPCM:
                  params: PcmParams | None = None, body_model=None) -> None:
         self.params = params or PcmParams()
         get_convention(convention)
+        self.camera_id = camera_id
         self.convention = convention
         self.intrinsics = intrinsics
         self.core = PcmCore(camera_id, intrinsics, self.params, body_model)
@@ -224,6 +237,15 @@ class StreamingPCM:
             self._finished = True
             self.close()
         return self.core.result()
+
+    def summary(self) -> StreamSummary:
+        """The stream's state now: no further processing and no decision (a live capture's
+        end; ``finish`` re-decides on every frame, which costs seconds per camera on a
+        minute of stream). Children still running are waited for and discarded."""
+        self.close()
+        off = self._offset
+        return StreamSummary(self.camera_id, self._assoc,
+                             float(off.offset_s) if off is not None else 0.0)
 
     def close(self) -> None:
         """Wait for (and discard) work still running in a child process."""

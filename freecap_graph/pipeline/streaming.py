@@ -53,8 +53,9 @@ def _camera_slice(cp, a: int, b: int):
 def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                   online: OnlineParams = OnlineParams(), pcm_params=None, progress=None
                   ) -> tuple[OnlineResult, dict, StreamStats]:
-    """Stream ``session``. Returns the online result (arrays on the LiDAR grid), the final
-    per-camera PCM results, and stream statistics. Latency per LiDAR frame includes the
+    """Stream ``session``. Returns the online result (arrays on the LiDAR grid), each
+    camera's matcher state at the end (``StreamSummary``: associations in force, online
+    clock offset), and stream statistics. Latency per LiDAR frame includes the
     streaming matcher's work for that frame."""
     from freecap_graph.matching.params import PcmParams
     from freecap_graph.matching.streaming import StreamingPCM
@@ -193,8 +194,10 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                     cam_lag[ci[cid]][kk] = T
     miss = np.isnan(lag[..., 0, 0]) & ~np.isnan(new[..., 0, 0])
     lag[miss] = new[miss]
+    # where each camera's matcher stands at the end of the stream: no hindsight decision
+    # over all frames (StreamingPCM.finish: 11.6 s for 4 cameras on a 60 s stream)
+    finals = {cid: s.summary() for cid, s in spcm.items()}
     wall = time.perf_counter() - t_wall
-    finals = {cid: s.finish() for cid, s in spcm.items()}
     res = OnlineResult(t_l, lp.track_ids, lag, new, cids, tuple(cam_lag), tuple(cam_new),
                        tuple(cam_valid), lat, {"wall_s": wall, "late_camera_frames": stats.late_camera_frames})
     return res, finals, stats

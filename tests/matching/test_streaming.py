@@ -141,6 +141,20 @@ def test_online_updates_before_finish():
     assert len(posed) >= 9 and all(u.valid and u.reproj_rms_px < 1.0 for u in posed)
 
 
+def test_summary_ends_a_stream_where_it_stands_without_a_new_decision():
+    sc = make_scene(3, 4.0, 22, clock_offset_s=-0.1, max_speed_mps=1.5)
+    s, updates = _stream(sc, PARAMS, 3)
+    decisions = dict(s.decisions)
+    summ = s.summary()
+    assert summ.camera_id == sc.camera.camera_id
+    assert summ.associations == s.associations == updates[-1].associations
+    assert {(a.lidar_track, a.camera_track) for a in summ.associations} == sc.gt_pairs
+    assert summ.time_offset_s == s.offset.offset_s != 0.0
+    assert s.decisions == decisions                     # no decision was taken for it
+    # hindsight (every frame) gives the same pairs here, with costs over all frames
+    assert s.finish().pairs() == {(a.lidar_track, a.camera_track) for a in summ.associations}
+
+
 def test_forked_clock_offset_equals_inline():
     """The clock offset estimated in a child process is the one estimated inline."""
     sc = make_scene(3, 4.0, 22, clock_offset_s=-0.15, max_speed_mps=1.5)
