@@ -30,7 +30,6 @@ from freecap_graph.graph.params import GraphParams
 from freecap_graph.graph.problem import GraphProblem, bone_lengths_m
 
 log = logging.getLogger(__name__)
-_ZERO3 = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -235,6 +234,8 @@ def build_graph(problem: GraphProblem, params: GraphParams,
     """
     if people is None:
         people = build_people(problem, params, init_joints)
+    elif init_joints is not None:
+        raise ValueError("init_joints go to build_people when the people part is prebuilt")
     graph, values, counts = people.graph, people.values, dict(people.counts)
     p_states, p_init = people.person_states, people.person_init
     if len(p_states) != problem.num_people:
