@@ -68,6 +68,8 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
     spcm = {c.camera_id: StreamingPCM(c.camera_id, c.intrinsics, c.people.convention, pcm_params)
             for c in cams}
     maps = {c.camera_id: keypoint_model(c.people.convention) for c in cams}
+    track_index = {c.camera_id: {int(x): m for m, x in enumerate(c.people.track_ids)}
+                   for c in cams}
     nxt = {cid: 0 for cid in cids}
     updates: dict[str, dict[int, object]] = {cid: {} for cid in cids}
     stats = StreamStats()
@@ -129,16 +131,21 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
             km = maps[cid]
             src = km.kp_idx
             people = {}
-            tindex = {int(x): m for m, x in enumerate(cam.people.track_ids)}
-            for a in u.associations:
-                m = tindex.get(int(a.camera_track))
-                if m is None or int(a.lidar_track) not in lidar:
-                    continue
-                kpi = interpolate_keypoints(t_cam[lo:hi], cam.people.keypoints_px[m, lo:hi][:, src],
-                                            np.array([t]), graph.reprojection.max_interp_gap_s)[0]
+            tindex = track_index[cid]
+            pairs_in = [(int(a.lidar_track), tindex[int(a.camera_track)]) for a in u.associations
+                        if int(a.camera_track) in tindex and int(a.lidar_track) in lidar]
+            if pairs_in:
+                # every associated track at once: the person axis folded into the joint axis
+                ms = [m for _, m in pairs_in]
+                kp = cam.people.keypoints_px[ms, lo:hi][:, :, src]          # (n, Fs, J, 3)
+                n, fs, nj = kp.shape[:3]
+                kpi_all = interpolate_keypoints(
+                    t_cam[lo:hi], kp.transpose(1, 0, 2, 3).reshape(fs, n * nj, 3),
+                    np.array([t]), graph.reprojection.max_interp_gap_s)[0].reshape(n, nj, 3)
+            for (lt, _), kpi in zip(pairs_in, kpi_all if pairs_in else ()):
                 if (kpi[:, 2] > 0).any():
-                    prev = people.get(int(a.lidar_track))
-                    people[int(a.lidar_track)] = kpi if prev is None else np.where(
+                    prev = people.get(lt)
+                    people[lt] = kpi if prev is None else np.where(
                         (kpi[:, 2] > prev[:, 2])[:, None], kpi, prev)
             coarse = u.wTc if (u.valid and np.isfinite(u.wTc).all()) else None
             if cid not in stats.camera_join_frame and (people or coarse is not None):
