@@ -260,30 +260,31 @@ class KalmanBank:
         n = len(sl)
         w_b = np.where(np.isfinite(L), 1.0 / self.params.bone_sigma_m ** 2, 0.0)
         Lf = np.nan_to_num(L)
+        jj = np.arange(24)
+        every = slice(None)
         for _ in range(2):
-            H = np.zeros((n, 72, 72))
-            g = np.zeros((n, 72))
-            for j in range(24):
-                H[:, 3 * j:3 * j + 3, 3 * j:3 * j + 3] = W[:, j]
-                g[:, 3 * j:3 * j + 3] = -np.einsum("nab,nb->na", W[:, j], xv[:, j] - x0[:, j])
+            # blocks of H (n, 24, 3, 24, 3) and g (n, 24, 3), filled by index (no Python
+            # loop over joints and bones: this ran at every frame)
+            H = np.zeros((n, 24, 3, 24, 3))
+            H[:, jj, :, jj, :] = np.swapaxes(W, 0, 1)              # (24, n, 3, 3)
+            g = -np.einsum("njab,njb->nja", W, xv - x0)
             d = xv[:, c] - xv[:, a]                                # (n, B, 3)
             ln = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
             u = d / ln[..., None]                                  # d|d| / d p_c
             r = ln - Lf                                            # residual (n, B)
-            for b in range(len(bones)):
-                ia, ic = 3 * a[b], 3 * c[b]
-                uu = np.einsum("na,nb->nab", u[:, b], u[:, b]) * w_b[:, b, None, None]
-                H[:, ic:ic + 3, ic:ic + 3] += uu
-                H[:, ia:ia + 3, ia:ia + 3] += uu
-                H[:, ic:ic + 3, ia:ia + 3] -= uu
-                H[:, ia:ia + 3, ic:ic + 3] -= uu
-                gr = u[:, b] * (r[:, b] * w_b[:, b])[:, None]
-                g[:, ic:ic + 3] -= gr
-                g[:, ia:ia + 3] += gr
-            dx = np.linalg.solve(H, g[..., None])[..., 0]
+            uu = np.swapaxes(np.einsum("nba,nbc->nbac", u, u) * w_b[..., None, None], 0, 1)
+            np.add.at(H, (every, c, every, c, every), uu)         # uu: (B, n, 3, 3)
+            np.add.at(H, (every, a, every, a, every), uu)
+            np.add.at(H, (every, c, every, a, every), -uu)
+            np.add.at(H, (every, a, every, c, every), -uu)
+            gr = u * (r * w_b)[..., None]                          # (n, B, 3)
+            np.add.at(g, (every, c), -gr)
+            np.add.at(g, (every, a), gr)
+            H = H.reshape(n, 72, 72)
+            dx = np.linalg.solve(H, g.reshape(n, 72, 1))[..., 0]
             xv = xv + dx.reshape(n, 24, 3)
-        Hinv = np.linalg.inv(H)
-        Pnew = np.stack([Hinv[:, 3 * j:3 * j + 3, 3 * j:3 * j + 3] for j in range(24)], 1)
+        Hinv = np.linalg.inv(H).reshape(n, 24, 3, 24, 3)
+        Pnew = np.swapaxes(Hinv[:, jj, :, jj, :], 0, 1)            # (n, 24, 3, 3)
         # velocities: x_v += P_vp P_pp^-1 (p_new - p_old) per joint
         Pvp = P[sl, :, 3:, :3]
         K = Pvp @ W
