@@ -73,6 +73,24 @@ def projection_jacobian(wTc: np.ndarray, K: np.ndarray, X: np.ndarray
     return uv, Jc @ R.T, z
 
 
+def projection_jacobians(wTc: np.ndarray, K: np.ndarray, X: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``projection_jacobian`` with a camera per point: wTc (n, 4, 4), K (n, 3, 3),
+    X (n, 3) -> uv (n, 2), d uv / d X (n, 2, 3), depth (n,)."""
+    R, t = wTc[:, :3, :3], wTc[:, :3, 3]
+    Xc = np.einsum("ni,nij->nj", X - t, R)
+    z = Xc[:, 2]
+    zs = np.where(np.abs(z) > 1e-6, z, 1e-6)
+    fx, fy = K[:, 0, 0], K[:, 1, 1]
+    uv = np.stack([fx * Xc[:, 0] / zs + K[:, 0, 2], fy * Xc[:, 1] / zs + K[:, 1, 2]], -1)
+    Jc = np.zeros((len(X), 2, 3))
+    Jc[:, 0, 0] = fx / zs
+    Jc[:, 0, 2] = -fx * Xc[:, 0] / zs ** 2
+    Jc[:, 1, 1] = fy / zs
+    Jc[:, 1, 2] = -fy * Xc[:, 1] / zs ** 2
+    return uv, Jc @ np.swapaxes(R, 1, 2), z
+
+
 @dataclass
 class _Frame:
     k: int
@@ -210,19 +228,28 @@ class KalmanBank:
                     rows.append((sl, j[g], uv[ok][g], sig[ok][g], wTc, K, d[ok][g]))
         x = x_p.copy()
         n_iter = max(p.iterations, 1) if rows else 1
+        if rows:   # every gated observation of the frame as one batch (rows kept in order)
+            b_sl = np.concatenate([np.full(len(r[1]), r[0]) for r in rows])
+            b_j = np.concatenate([r[1] for r in rows])
+            b_uv = np.concatenate([r[2] for r in rows])
+            b_sig = np.concatenate([r[3] for r in rows])
+            b_d = np.concatenate([r[6] for r in rows])
+            b_T = np.concatenate([np.broadcast_to(r[4], (len(r[1]), 4, 4)) for r in rows])
+            b_K = np.concatenate([np.broadcast_to(r[5], (len(r[1]), 3, 3)) for r in rows])
         for _ in range(n_iter):
             Lam = Lam0 + Lam_l
             eta = eta0 + eta_l
-            for sl, j, uv, sig, wTc, K, d in rows:
-                uvh, H, zc = projection_jacobian(wTc, K, x[sl, j, :3] + d)
-                r = uv - uvh
-                e = np.linalg.norm(r, axis=-1) / sig
-                w = np.where(e <= p.huber_k, 1.0, p.huber_k / np.maximum(e, 1e-9)) / sig ** 2
+            if rows:
+                Xb = x[b_sl, b_j, :3]
+                uvh, H, zc = projection_jacobians(b_T, b_K, Xb + b_d)
+                r = b_uv - uvh
+                e = np.linalg.norm(r, axis=-1) / b_sig
+                w = np.where(e <= p.huber_k, 1.0, p.huber_k / np.maximum(e, 1e-9)) / b_sig ** 2
                 w = np.where(zc > 0.3, w, 0.0)
                 JtJ = np.einsum("nai,naj->nij", H, H) * w[:, None, None]
-                Jtr = np.einsum("nai,na->ni", H, r + np.einsum("naj,nj->na", H, x[sl, j, :3])) * w[:, None]
-                np.add.at(Lam, (sl, j), np.pad(JtJ, ((0, 0), (0, 3), (0, 3))))
-                np.add.at(eta, (sl, j), np.pad(Jtr, ((0, 0), (0, 3))))
+                Jtr = np.einsum("nai,na->ni", H, r + np.einsum("naj,nj->na", H, Xb)) * w[:, None]
+                np.add.at(Lam, (b_sl, b_j, slice(0, 3), slice(0, 3)), JtJ)
+                np.add.at(eta, (b_sl, b_j, slice(0, 3)), Jtr)
             P_f = P_p.copy()
             P_f[act] = np.linalg.inv(Lam[act])
             x = x_p.copy()
