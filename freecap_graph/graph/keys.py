@@ -66,17 +66,23 @@ def joint_key(p: int, j: int, t: int) -> int:
     return _sym(JOINT_CHAR, (p << 40) | (j << _T_BITS) | t)
 
 
+def _key_table(char: str, p: int, t_idx, n: int, name: str) -> list[list[int]]:
+    """``table[i][m]``: key of index ``m`` (< n) of person ``p`` at state ``t_idx[i]``
+    under ``char``'s joint-style packing, range-checked once."""
+    t_list = [int(t) for t in t_idx]
+    _check("p", p, 16)
+    _check(name, n - 1, 8)
+    for t in (min(t_list, default=0), max(t_list, default=0)):
+        _check("t", t, _T_BITS)
+    base = (ord(char) << _CHAR_SHIFT) | (p << 40)
+    return [[base | (m << _T_BITS) | t for m in range(n)] for t in t_list]
+
+
 def joint_key_table(p: int, t_idx, num_joints: int = 24) -> list[list[int]]:
     """``table[i][j] == joint_key(p, j, t_idx[i])`` for every state in ``t_idx``, as plain
     ints (range-checked once; building graphs calls ``joint_key`` hundreds of thousands
     of times)."""
-    t_list = [int(t) for t in t_idx]
-    _check("p", p, 16)
-    _check("j", num_joints - 1, 8)
-    for t in (min(t_list, default=0), max(t_list, default=0)):
-        _check("t", t, _T_BITS)
-    base = (ord(JOINT_CHAR) << _CHAR_SHIFT) | (p << 40)
-    return [[base | (j << _T_BITS) | t for j in range(num_joints)] for t in t_list]
+    return _key_table(JOINT_CHAR, p, t_idx, num_joints, "j")
 
 
 def landmark_key(p: int, k: int, t: int) -> int:
@@ -90,13 +96,7 @@ def landmark_key(p: int, k: int, t: int) -> int:
 def landmark_key_table(p: int, t_idx, num_keypoints: int) -> list[list[int]]:
     """``table[i][k] == landmark_key(p, k, t_idx[i])``, as plain ints (range-checked once,
     like ``joint_key_table``)."""
-    t_list = [int(t) for t in t_idx]
-    _check("p", p, 16)
-    _check("k", num_keypoints - 1, 8)
-    for t in (min(t_list, default=0), max(t_list, default=0)):
-        _check("t", t, _T_BITS)
-    base = (ord(LANDMARK_CHAR) << _CHAR_SHIFT) | (p << 40)
-    return [[base | (k << _T_BITS) | t for k in range(num_keypoints)] for t in t_list]
+    return _key_table(LANDMARK_CHAR, p, t_idx, num_keypoints, "k")
 
 
 def velocity_key(p: int, j: int, t: int) -> int:

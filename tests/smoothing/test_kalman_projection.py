@@ -35,6 +35,10 @@ def test_a_camera_per_point_equals_one_camera_at_a_time():
         np.testing.assert_allclose(H[s], H1, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(z[s], z1, rtol=1e-12)
         assert (z1 > 0).all()
+        # against a plain pinhole projection
+        Xc = (X[s] - T[:3, 3]) @ T[:3, :3]
+        ref = (Xc @ K.T)[:, :2] / Xc[:, 2:]
+        np.testing.assert_allclose(uv1, ref, rtol=1e-12)
 
 
 def test_jacobian_matches_central_differences():
