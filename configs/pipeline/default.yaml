@@ -9,6 +9,7 @@ online:
   camera_backend: pnp        # pnp | copies
   person_backend: kalman     # kalman | isam2
   workers: 2                 # processes for the isam2 person backend
+  matcher_processes: 2       # forked processes for the cameras' streaming matchers (0: none)
 smpl: ../smpl/default.yaml
 run_smpl: true               # fit SMPL (theta, beta, trans) to each person's refined joints
 chunking:                    # offline: longer sessions are solved as overlapping chunks

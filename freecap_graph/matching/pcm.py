@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import itertools
 import functools
 import logging
 from dataclasses import dataclass
@@ -572,6 +573,21 @@ class PcmCore:
                     int(fp.status[i]), fp.R_cw[i], fp.t_cw[i], float(fp.rms_px[i]),
                     float(fp.mean_err_m[i]), fp.pair_err_m[sel, i], fp.pair_used[sel, i],
                     fp.pair_flipped[sel, i])
+
+    def pose_cache_mark(self) -> int:
+        """A mark for :meth:`pose_cache_since` (the per-frame pose cache only grows while a
+        decision runs, in insertion order)."""
+        return len(self._pose_cache)
+
+    def pose_cache_since(self, mark: int) -> list[tuple]:
+        """The pose-cache records added since ``mark``, as (key, record) pairs."""
+        return list(itertools.islice(self._pose_cache.items(), mark, None))
+
+    def merge_pose_cache(self, records: list[tuple]) -> None:
+        """Add records computed elsewhere (a forked re-check; memoised poses are a pure
+        function of their key, so a record already here is the same)."""
+        for key, rec in records:
+            self._pose_cache.setdefault(key, rec)
 
     def frame_pose(self, f: int, pairs: list[Pair]) -> tuple[tuple[Pair, ...], tuple] | None:
         """Pose of frame ``f`` from those ``pairs`` present in it (cached, like

@@ -7,18 +7,30 @@ estimated. A camera contributes once its matcher has fixed its clock offset and 
 updates for the frames around t_{k-1}: until then the estimator runs on the LiDAR alone,
 and the camera joins mid-stream. Camera frames whose matcher update arrives after their
 LiDAR frame was estimated are dropped and counted (``late_camera_frames``).
+
+The cameras' matchers (``_CameraFeed``) are independent of one another and of the
+estimator until they hand it their observation of a frame, so with
+``OnlineParams.matcher_processes`` > 0 they run in that many forked processes (cameras
+dealt out in turn), each a frame or two ahead of the estimator in this process: the
+matching of frame k overlaps the estimation of frame k-1, and the cameras' matching runs
+on both cores. Each feed computes exactly what it would in this process (its re-checks
+apply after a fixed delay, ``streaming.wait_for_decisions``), so the output does not
+depend on the process layout (tested).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing as mp
 import time
+import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from freecap_graph.body.keypoints import keypoint_model
-from freecap_graph.core.types import LidarPeople, Session
+from freecap_graph.core.forked import can_fork
+from freecap_graph.core.types import CameraPeople, CameraStream, LidarPeople, Session
 from freecap_graph.graph.params import GraphParams
 from freecap_graph.graph.timing import interpolate_keypoints
 from freecap_graph.smoothing.online import (
@@ -44,10 +56,228 @@ def _lidar_slice(lp: LidarPeople, k: int) -> LidarPeople:
                        lp.keypoint_conf[:, k:k + 1], lp.body_pose[:, k:k + 1], lp.num_points[:, k:k + 1])
 
 
-def _camera_slice(cp, a: int, b: int):
-    from freecap_graph.core.types import CameraPeople
+def _camera_slice(cp: CameraPeople, a: int, b: int) -> CameraPeople:
     return CameraPeople(cp.timestamps_s[a:b], cp.track_ids, cp.keypoints_px[:, a:b], cp.convention,
                         cp.body_pose[:, a:b])
+
+
+def _lidar_frame(lp: LidarPeople, k: int) -> dict[int, LidarObs]:
+    """The LiDAR people seen at frame ``k``: track id -> LidarObs."""
+    out = {}
+    for p, tid in enumerate(lp.track_ids):
+        kp = lp.keypoints_w[p, k]
+        if np.isfinite(kp[:, 0]).any() and lp.keypoint_conf[p, k].max() > 0:
+            out[int(tid)] = LidarObs(kp, lp.keypoint_conf[p, k], int(lp.num_points[p, k]))
+    return out
+
+
+class _CameraFeed:
+    """One camera's streaming matcher, and what it gives the estimator per LiDAR frame.
+
+    ``advance(k)`` delivers LiDAR frame k and the camera frames captured by then;
+    ``observe(k)`` returns the camera's ``CameraObs`` for LiDAR frame k (None while its
+    clock offset is unknown or its frames around t_k have no matcher update yet).
+    """
+
+    def __init__(self, cam: CameraStream, lp: LidarPeople, graph: GraphParams, pcm_params):
+        from freecap_graph.matching.params import PcmParams
+        from freecap_graph.matching.streaming import StreamingPCM
+
+        pp = pcm_params or PcmParams()
+        self.cam, self.lp, self.graph = cam, lp, graph
+        self.cid = cam.camera_id
+        self.spcm = StreamingPCM(cam.camera_id, cam.intrinsics, cam.people.convention, pp)
+        self.km = keypoint_model(cam.people.convention)
+        self.tindex = {int(x): m for m, x in enumerate(cam.people.track_ids)}
+        # a camera frame arrives when it is captured: its own clock may run up to
+        # timing.max_offset_s ahead of the LiDAR's
+        self.lookahead_s = pp.timing.max_offset_s
+        self.nxt = 0
+        self.updates: dict[int, object] = {}
+        self.last_pairs: tuple = ()
+        self.late = 0
+        self.changes = 0
+        self.join_frame: int | None = None
+
+    def advance(self, k: int) -> None:
+        tc = self.cam.people.timestamps_s
+        j = int(np.searchsorted(tc, self.lp.timestamps_s[k] + self.lookahead_s, side="right"))
+        if j > self.nxt:
+            for u in self.spcm.push_camera(_camera_slice(self.cam.people, self.nxt, j)):
+                self.updates[u.frame_index] = u
+            self.nxt = j
+        for u in self.spcm.push_lidar(_lidar_slice(self.lp, k)):
+            self.updates[u.frame_index] = u
+
+    def observe(self, kk: int, lidar_ids) -> CameraObs | None:
+        """``lidar_ids``: the LiDAR tracks seen at frame ``kk``."""
+        off_est = self.spcm.offset
+        if off_est is None:
+            return None
+        cam = self.cam
+        off = float(off_est.offset_s)
+        t_cam = cam.people.timestamps_s + off
+        t = float(self.lp.timestamps_s[kk])
+        i = int(np.searchsorted(t_cam, t))
+        lo, hi = max(i - 1, 0), min(i + 1, len(t_cam))
+        # updates of frames before this one's pair are never asked for again
+        for j in [j for j in self.updates if j < lo - 1]:
+            del self.updates[j]
+        if hi <= lo or hi > self.nxt:
+            return None
+        ups = [self.updates.get(j) for j in range(lo, hi)]
+        if any(u is None for u in ups):
+            self.late += 1
+            return None
+        u = min(ups, key=lambda u: abs(u.timestamp_s - t))   # (updates: LiDAR clock)
+        pairs = tuple(sorted((a.lidar_track, a.camera_track) for a in u.associations))
+        if pairs != self.last_pairs:
+            self.changes += 1
+            self.last_pairs = pairs
+        km = self.km
+        people = {}
+        pairs_in = [(int(a.lidar_track), self.tindex[int(a.camera_track)]) for a in u.associations
+                    if int(a.camera_track) in self.tindex and int(a.lidar_track) in lidar_ids]
+        if pairs_in:
+            # every associated track at once: the person axis folded into the joint axis
+            ms = [m for _, m in pairs_in]
+            kp = cam.people.keypoints_px[ms, lo:hi][:, :, km.kp_idx]          # (n, Fs, J, 3)
+            n, fs, nj = kp.shape[:3]
+            kpi_all = interpolate_keypoints(
+                t_cam[lo:hi], kp.transpose(1, 0, 2, 3).reshape(fs, n * nj, 3),
+                np.array([t]), self.graph.reprojection.max_interp_gap_s)[0].reshape(n, nj, 3)
+            for (lt, _), kpi in zip(pairs_in, kpi_all):
+                if (kpi[:, 2] > 0).any():
+                    prev = people.get(lt)
+                    people[lt] = kpi if prev is None else np.where(
+                        (kpi[:, 2] > prev[:, 2])[:, None], kpi, prev)
+        coarse = u.wTc if (u.valid and np.isfinite(u.wTc).all()) else None
+        if self.join_frame is None and (people or coarse is not None):
+            self.join_frame = kk
+        return CameraObs(self.cid, cam.intrinsics.K, km.main_joint, km.sigma_m, coarse, people,
+                         km.weights)
+
+    def end(self) -> tuple:
+        """(camera id, StreamSummary, late frames, association changes, join frame)."""
+        return self.cid, self.spcm.summary(), self.late, self.changes, self.join_frame
+
+
+def _lidar_ids(lp: LidarPeople, k: int) -> set[int]:
+    seen = np.isfinite(lp.keypoints_w[:, k, :, 0]).any(axis=1) & (lp.keypoint_conf[:, k].max(axis=1) > 0)
+    return {int(t) for t in lp.track_ids[seen]}
+
+
+def _arrival(t_wall: float, t_l: np.ndarray, k: int, speed: float) -> float:
+    """Wall-clock arrival of LiDAR frame ``k`` in a live replay at ``speed``."""
+    return t_wall + (t_l[k] - t_l[0]) / speed
+
+
+def _wait_for(t: float) -> None:
+    dt = t - time.perf_counter()
+    if dt > 0:
+        time.sleep(dt)
+
+
+def _feed_process(conn, feeds: list[_CameraFeed], lp: LidarPeople, t_wall: float,
+                  speed: float) -> None:
+    """A forked matcher process: for k = 0..K, advance its feeds to LiDAR frame k (at its
+    arrival in a live replay) and send their observations of frame k-1 with the compute
+    time spent; then their end states. The pipe's buffer bounds how far it runs ahead."""
+    try:
+        t_l = lp.timestamps_s
+        for k in range(len(t_l) + 1):
+            if k < len(t_l) and speed > 0:
+                _wait_for(_arrival(t_wall, t_l, k, speed))
+            t0 = time.perf_counter()
+            if k < len(t_l):
+                for f in feeds:
+                    f.advance(k)
+            if k >= 1:
+                ids = _lidar_ids(lp, k - 1)
+                obs = [f.observe(k - 1, ids) for f in feeds]
+                conn.send(("obs", k - 1, obs, time.perf_counter() - t0))
+        conn.send(("end", [f.end() for f in feeds]))
+    except BaseException:                               # noqa: BLE001 - sent to the parent
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
+
+
+class _FeedPool:
+    """The camera feeds, in this process or dealt out to forked matcher processes."""
+
+    def __init__(self, feeds: list[_CameraFeed], lp: LidarPeople, processes: int,
+                 t_wall: float, speed: float):
+        self.feeds, self.lp = feeds, lp
+        self.order = [f.cid for f in feeds]
+        self.pipes, self.procs = [], []
+        n = min(processes, len(feeds)) if can_fork() else 0
+        self.groups = [feeds[i::n] for i in range(n)] if n else []
+        if n:
+            ctx = mp.get_context("fork")
+            for g in self.groups:
+                a, b = ctx.Pipe(duplex=False)
+                pr = ctx.Process(target=_feed_process, args=(b, g, lp, t_wall, speed),
+                                 daemon=True)
+                pr.start()
+                b.close()
+                self.pipes.append(a)
+                self.procs.append(pr)
+
+    def _recv(self, pipe, kind: str):
+        try:
+            msg = pipe.recv()
+        except EOFError:
+            raise RuntimeError("a camera matcher process died without a reply") from None
+        if msg[0] == "error":
+            raise RuntimeError(f"a camera matcher process failed:\n{msg[1]}")
+        if msg[0] != kind:
+            raise RuntimeError(f"camera matcher process: expected {kind!r}, got {msg[0]!r}")
+        return msg
+
+    def step(self, k: int) -> tuple[list[CameraObs], float]:
+        """Deliver LiDAR frame ``k`` (k = K: the stream's end) and return the cameras'
+        observations of frame k-1 (in camera order, Nones dropped) and the matcher compute
+        time on the critical path (s): the slowest process, or all feeds here."""
+        K = len(self.lp.timestamps_s)
+        if not self.pipes:
+            t0 = time.perf_counter()
+            if k < K:
+                for f in self.feeds:
+                    f.advance(k)
+            obs = []
+            if k >= 1:
+                ids = _lidar_ids(self.lp, k - 1)
+                obs = [f.observe(k - 1, ids) for f in self.feeds]
+            return [o for o in obs if o is not None], time.perf_counter() - t0
+        if k == 0:
+            return [], 0.0
+        by_cid, worst = {}, 0.0
+        for pipe, g in zip(self.pipes, self.groups):
+            _, kk, obs, dt = self._recv(pipe, "obs")
+            if kk != k - 1:
+                raise RuntimeError(f"camera matcher process out of step ({kk} != {k - 1})")
+            worst = max(worst, dt)
+            by_cid.update({f.cid: o for f, o in zip(g, obs)})
+        return [o for c in self.order if (o := by_cid.get(c)) is not None], worst
+
+    def end(self) -> list[tuple]:
+        if not self.pipes:
+            return [f.end() for f in self.feeds]
+        out = []
+        for pipe in self.pipes:
+            out += self._recv(pipe, "end")[1]
+        self.close()
+        return out
+
+    def close(self) -> None:
+        for pr in self.procs:
+            pr.join(timeout=10)
+            if pr.is_alive():
+                pr.kill()
+        for a in self.pipes:
+            a.close()
+        self.pipes, self.procs = [], []
 
 
 def run_streaming(session: Session, graph: GraphParams = GraphParams(),
@@ -55,23 +285,16 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                   ) -> tuple[OnlineResult, dict, StreamStats]:
     """Stream ``session``. Returns the online result (arrays on the LiDAR grid), each
     camera's matcher state at the end (``StreamSummary``: associations in force, online
-    clock offset), and stream statistics. Latency per LiDAR frame includes the
-    streaming matcher's work for that frame."""
-    from freecap_graph.matching.params import PcmParams
-    from freecap_graph.matching.streaming import StreamingPCM
+    clock offset), and stream statistics.
 
+    Latency per LiDAR frame k-1 (estimated once frame k is in): in a live replay
+    (``replay_speed`` > 0), from the arrival of frame k to its estimate, waiting included;
+    as fast as possible, the compute on its critical path: the slowest matcher's work for
+    frame k plus the estimator's for frame k-1."""
     lp = session.lidar_people
     t_l = lp.timestamps_s
     K, P = len(t_l), len(lp.track_ids)
-    cams = session.cameras
-    cids = tuple(c.camera_id for c in cams)
-    spcm = {c.camera_id: StreamingPCM(c.camera_id, c.intrinsics, c.people.convention, pcm_params)
-            for c in cams}
-    maps = {c.camera_id: keypoint_model(c.people.convention) for c in cams}
-    track_index = {c.camera_id: {int(x): m for m, x in enumerate(c.people.track_ids)}
-                   for c in cams}
-    nxt = {cid: 0 for cid in cids}
-    updates: dict[str, dict[int, object]] = {cid: {} for cid in cids}
+    cids = tuple(c.camera_id for c in session.cameras)
     stats = StreamStats()
     pidx = {int(t): p for p, t in enumerate(lp.track_ids)}
     lag = np.full((P, K, 24, 3), np.nan)
@@ -80,7 +303,6 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
     cam_new = [np.tile(np.eye(4), (K, 1, 1)) for _ in cids]
     cam_valid = [np.zeros(K, bool) for _ in cids]
     lat = np.zeros(K)
-    last_pairs: dict[str, tuple] = {cid: () for cid in cids}
     ci = {cid: i for i, cid in enumerate(cids)}
     online = dataclasses.replace(online, rate_hz=session.lidar_rate_hz)
 
@@ -99,112 +321,63 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
             for cid, T in o.cameras_lagged.items():
                 cam_lag[ci[cid]][o.lagged_k] = T
 
-    def frame_input(kk: int) -> FrameInput:
-        lidar = {}
-        for p, tid in enumerate(lp.track_ids):
-            kp = lp.keypoints_w[p, kk]
-            if np.isfinite(kp[:, 0]).any() and lp.keypoint_conf[p, kk].max() > 0:
-                lidar[int(tid)] = LidarObs(kp, lp.keypoint_conf[p, kk], int(lp.num_points[p, kk]))
-        obs = []
-        for cam in cams:
-            cid = cam.camera_id
-            s = spcm[cid]
-            off_est = getattr(s, "_offset", None)
-            if off_est is None:
-                continue
-            off = float(off_est.offset_s)
-            t_cam = cam.people.timestamps_s + off
-            t = float(t_l[kk])
-            i = int(np.searchsorted(t_cam, t))
-            lo, hi = max(i - 1, 0), min(i + 1, len(t_cam))
-            if hi <= lo or hi > nxt[cid]:
-                continue
-            ups = [updates[cid].get(j) for j in range(lo, hi)]
-            if any(u is None for u in ups):
-                stats.late_camera_frames += 1
-                continue
-            u = min(ups, key=lambda u: abs(u.timestamp_s - t))   # (updates: LiDAR clock)
-            pairs = tuple(sorted((a.lidar_track, a.camera_track) for a in u.associations))
-            if pairs != last_pairs[cid]:
-                stats.association_changes[cid] = stats.association_changes.get(cid, 0) + 1
-                last_pairs[cid] = pairs
-            km = maps[cid]
-            src = km.kp_idx
-            people = {}
-            tindex = track_index[cid]
-            pairs_in = [(int(a.lidar_track), tindex[int(a.camera_track)]) for a in u.associations
-                        if int(a.camera_track) in tindex and int(a.lidar_track) in lidar]
-            if pairs_in:
-                # every associated track at once: the person axis folded into the joint axis
-                ms = [m for _, m in pairs_in]
-                kp = cam.people.keypoints_px[ms, lo:hi][:, :, src]          # (n, Fs, J, 3)
-                n, fs, nj = kp.shape[:3]
-                kpi_all = interpolate_keypoints(
-                    t_cam[lo:hi], kp.transpose(1, 0, 2, 3).reshape(fs, n * nj, 3),
-                    np.array([t]), graph.reprojection.max_interp_gap_s)[0].reshape(n, nj, 3)
-            for (lt, _), kpi in zip(pairs_in, kpi_all if pairs_in else ()):
-                if (kpi[:, 2] > 0).any():
-                    prev = people.get(lt)
-                    people[lt] = kpi if prev is None else np.where(
-                        (kpi[:, 2] > prev[:, 2])[:, None], kpi, prev)
-            coarse = u.wTc if (u.valid and np.isfinite(u.wTc).all()) else None
-            if cid not in stats.camera_join_frame and (people or coarse is not None):
-                stats.camera_join_frame[cid] = kk
-            obs.append(CameraObs(cid, cam.intrinsics.K, km.main_joint, km.sigma_m, coarse, people,
-                                 km.weights))
-        return FrameInput(kk, float(t_l[kk]), lidar, tuple(obs))
-
-    lookahead_s = (pcm_params or PcmParams()).timing.max_offset_s
-    t_wall = time.perf_counter()
     speed = online.replay_speed
-    with OnlineEstimator(graph, online) as est:
-        for k in range(K + 1):
-            t0 = time.perf_counter()
-            if k < K:
-                if speed > 0:
+    feeds = [_CameraFeed(c, lp, graph, pcm_params) for c in session.cameras]
+    t_wall = time.perf_counter()
+    pool = _FeedPool(feeds, lp, online.matcher_processes, t_wall, speed)
+    try:
+        with OnlineEstimator(graph, online) as est:
+            for k in range(K + 1):
+                if k < K and speed > 0:
                     # live replay: LiDAR frame k arrives at its timestamp (camera frames up
                     # to then with it); latency counts from the arrival, so lagging shows
-                    arrive = t_wall + (t_l[k] - t_l[0]) / speed
-                    if arrive > t0:
-                        time.sleep(arrive - t0)
-                    t0 = arrive
-                for cam in cams:
-                    cid = cam.camera_id
-                    tc = cam.people.timestamps_s
-                    # a camera frame arrives when it is captured: its own clock may run up
-                    # to timing.max_offset_s ahead of the LiDAR's
-                    j = int(np.searchsorted(tc, t_l[k] + lookahead_s, side="right"))
-                    if j > nxt[cid]:
-                        for u in spcm[cid].push_camera(_camera_slice(cam.people, nxt[cid], j)):
-                            updates[cid][u.frame_index] = u
-                        nxt[cid] = j
-                    for u in spcm[cid].push_lidar(_lidar_slice(lp, k)):
-                        updates[cid][u.frame_index] = u
-            kk = k - 1
-            if kk >= 0:
-                o = est.step(frame_input(kk))
+                    arrive = _arrival(t_wall, t_l, k, speed)
+                    _wait_for(arrive)
+                t0 = time.perf_counter()
+                obs, match_s = pool.step(k)
+                kk = k - 1
+                if kk >= 0:
+                    t1 = time.perf_counter()
+                    o = est.step(FrameInput(kk, float(t_l[kk]), _lidar_frame(lp, kk), tuple(obs)))
+                    collect(o)
+                    now = time.perf_counter()
+                    if speed > 0 and k < K:
+                        lat[kk] = (now - arrive) * 1e3
+                    elif speed > 0:
+                        lat[kk] = (now - t0) * 1e3
+                    else:
+                        lat[kk] = (match_s + now - t1) * 1e3
+                    if progress:
+                        progress(1)
+            ends = pool.end()
+            outs, flushed = est.finish()
+            for o in outs:
                 collect(o)
-                lat[kk] = (time.perf_counter() - t0) * 1e3
-                if progress:
-                    progress(1)
-        outs, flushed = est.finish()
-        for o in outs:
-            collect(o)
-        for tid, byk in flushed.items():
-            for kk, e in byk.items():
-                if np.isnan(lag[pidx[tid], kk, 0, 0]):
-                    lag[pidx[tid], kk] = e
-        for cid, tr in est.cameras.items():
-            for kk in range(K):
-                T = tr.pose(kk)
-                if T is not None:
-                    cam_lag[ci[cid]][kk] = T
+            for tid, byk in flushed.items():
+                for kk, e in byk.items():
+                    if np.isnan(lag[pidx[tid], kk, 0, 0]):
+                        lag[pidx[tid], kk] = e
+            for cid, tr in est.cameras.items():
+                for kk in range(K):
+                    T = tr.pose(kk)
+                    if T is not None:
+                        cam_lag[ci[cid]][kk] = T
+    finally:
+        pool.close()
     miss = np.isnan(lag[..., 0, 0]) & ~np.isnan(new[..., 0, 0])
     lag[miss] = new[miss]
     # where each camera's matcher stands at the end of the stream: no hindsight decision
     # over all frames (StreamingPCM.finish: 11.6 s for 4 cameras on a 60 s stream)
-    finals = {cid: s.summary() for cid, s in spcm.items()}
+    finals = {}
+    for cid, summ, late, changes, join in ends:
+        finals[cid] = summ
+        stats.late_camera_frames += late
+        if changes:
+            stats.association_changes[cid] = changes
+        if join is not None:
+            stats.camera_join_frame[cid] = join
     wall = time.perf_counter() - t_wall
     res = OnlineResult(t_l, lp.track_ids, lag, new, cids, tuple(cam_lag), tuple(cam_new),
-                       tuple(cam_valid), lat, {"wall_s": wall, "late_camera_frames": stats.late_camera_frames})
-    return res, finals, stats
+                       tuple(cam_valid), lat, {"wall_s": wall, "late_camera_frames": stats.late_camera_frames,
+                                               "matcher_processes": len(pool.groups)})
+    return res, {c: finals[c] for c in cids if c in finals}, stats

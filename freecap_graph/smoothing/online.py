@@ -62,6 +62,10 @@ class OnlineParams:
         person_backend: ``kalman`` (vectorised fixed-lag Kalman smoother, default) or
             ``isam2`` (one iSAM2 fixed-lag smoother per person, with bone lengths, in
             ``workers`` processes).
+        matcher_processes: ``pipeline.streaming.run_streaming`` runs the cameras' streaming
+            matchers in this many forked processes beside the estimator (cameras dealt out
+            in turn; at most one per camera), so matching overlaps estimation and uses the
+            other core; 0: all in the calling process. Same output either way.
         rate_hz: LiDAR rate (sets the lag in frames).
         replay_speed: a recorded session streamed by ``pipeline.streaming.run_streaming``
             is fed at this multiple of real time (1.0: as a live capture, each LiDAR frame
@@ -77,10 +81,13 @@ class OnlineParams:
     camera_reset_s: float = 0.5
     camera_backend: Literal["pnp", "copies"] = "pnp"
     person_backend: Literal["kalman", "isam2"] = "kalman"
+    matcher_processes: int = 2
     rate_hz: float = 10.0
     replay_speed: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.matcher_processes < 0:
+            raise ValueError(f"matcher_processes: must be >= 0, got {self.matcher_processes}")
         if not self.replay_speed >= 0:
             raise ValueError(f"replay_speed: must be >= 0, got {self.replay_speed}")
 

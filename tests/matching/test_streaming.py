@@ -213,3 +213,48 @@ def test_streaming_rejects_out_of_order_input():
     s.push_camera(_camera_slice(sc.camera.people, 0, 5))
     with pytest.raises(ValueError):
         s.push_camera(_camera_slice(sc.camera.people, 3, 6))
+
+
+def test_forked_recheck_hands_its_poses_to_the_matcher_cache():
+    """A re-check in a child computes per-frame poses for its window; they come back with
+    its result and join the parent's cache (else every forked re-check re-poses its whole
+    window), and they are the poses the parent would compute itself."""
+    sc = _split_track(make_scene(3, 6.0, 21), 0, at=90, new_id=99)
+    base = dataclasses.replace(PARAMS, timing=dataclasses.replace(PARAMS.timing,
+                                                                  estimate_offset=False))
+    forked = dataclasses.replace(base, streaming=dataclasses.replace(
+        base.streaming, decision_delay_frames=4, min_recheck_gap_frames=40))
+    s, _ = _stream(sc, forked, 2)
+    s.close()
+    core = s.core
+    assert s.decisions and sum(s.decisions.values()) >= 2
+    # the cache holds records the parent never computed: unrefined gate / rejection poses
+    # (the parent only poses its online frames, refined)
+    unrefined = [k for k in core._pose_cache if k[2] is False]
+    assert unrefined
+    key = unrefined[0]
+    rec = core._pose_cache.pop(key)
+    f, pairs, refine = key
+    present = np.zeros((len(pairs), f + 1), bool)
+    present[:, f] = True
+    core._compute(pairs, np.array([f]), present, {f: key}, refine)
+    again = core._pose_cache[key]
+    assert again[0] == rec[0]
+    np.testing.assert_allclose(again[1], rec[1], atol=1e-9)
+    np.testing.assert_allclose(again[2], rec[2], atol=1e-9)
+
+
+def test_pose_cache_marks_and_merge():
+    sc = make_scene(2, 3.0, 5)
+    s, _ = _stream(sc, PARAMS, 1)
+    s.close()
+    core = s.core
+    mark = core.pose_cache_mark()
+    assert core.pose_cache_since(mark) == []
+    before = dict(core._pose_cache)
+    core._pose_cache[("x",)] = (1,)
+    assert core.pose_cache_since(mark) == [(("x",), (1,))]
+    # merging keeps a record already there (records are a pure function of their key)
+    core.merge_pose_cache([(("x",), (2,)), (("y",), (3,))])
+    assert core._pose_cache[("x",)] == (1,) and core._pose_cache[("y",)] == (3,)
+    assert all(core._pose_cache[k] is v for k, v in before.items())
