@@ -23,12 +23,18 @@ from freecap_graph.graph.params import GraphParams
 from freecap_graph.smoothing.adapter import FixedLagSmoother
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
+def pose_jacobian(Xc: np.ndarray, fx: float, fy: float) -> np.ndarray:
+    """d(u, v) / d[w; v] of the pinhole projection of camera-frame points ``Xc`` (n, 3)
+    under the pose update T <- T * Exp([w; v]) (GTSAM's Pose3 retract: rotation first):
+    (n, 2, 6). In closed form (dXc/dw = [Xc]x, dXc/dv = -I), no 3x3 products."""
+    z = Xc[:, 2]
+    a, b, iz = Xc[:, 0] / z, Xc[:, 1] / z, 1.0 / z
+    J = np.empty((len(Xc), 2, 6))
+    J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = fx * a * b, -fx * (1.0 + a * a), fx * b
+    J[:, 0, 3], J[:, 0, 4], J[:, 0, 5] = -fx * iz, 0.0, fx * a * iz
+    J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = fy * (1.0 + b * b), -fy * a * b, -fy * a
+    J[:, 1, 3], J[:, 1, 4], J[:, 1, 5] = 0.0, -fy * iz, fy * b * iz
+    return J
 
 
 @dataclass(frozen=True)
@@ -69,30 +75,26 @@ def _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points):
     X, uv, s = X[ok], uv[ok], sigma_px[ok]
     T = gtsam.Pose3(wTc0)
     H = None
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    inv_s = 1.0 / s
     for _ in range(iterations):
-        R, t = T.rotation().matrix(), T.translation()
+        M = T.matrix()
+        R, t = M[:3, :3], M[:3, 3]
         Xc = (X - t) @ R
         z = Xc[:, 2]
-        if np.any(z < 0.2):
-            front = z >= 0.2
-            if front.sum() < min_points:
-                return None
-        else:
-            front = np.ones(len(z), bool)
-        zs = np.maximum(z, 0.2)
-        fx, fy = K[0, 0], K[1, 1]
-        pred = np.stack([fx * Xc[:, 0] / zs + K[0, 2], fy * Xc[:, 1] / zs + K[1, 2]], -1)
+        front = z >= 0.2
+        if not front.all() and front.sum() < min_points:
+            return None
+        Xs = Xc.copy()
+        Xs[:, 2] = np.maximum(z, 0.2)
+        pred = np.stack([fx * Xs[:, 0] / Xs[:, 2] + cx, fy * Xs[:, 1] / Xs[:, 2] + cy], -1)
         r = uv - pred
-        Jp = np.zeros((len(X), 2, 3))
-        Jp[:, 0, 0], Jp[:, 0, 2] = fx / zs, -fx * Xc[:, 0] / zs ** 2
-        Jp[:, 1, 1], Jp[:, 1, 2] = fy / zs, -fy * Xc[:, 1] / zs ** 2
-        # T <- T * Exp([w; v]):  dXc/dw = [Xc]x, dXc/dv = -I
-        Jx = np.concatenate([_skew(Xc), -np.broadcast_to(np.eye(3), (len(X), 3, 3))], -1)
-        J = Jp @ Jx  # (n, 2, 6)
-        e = np.linalg.norm(r, axis=-1) / s
-        w = np.where(e <= huber_k, 1.0, huber_k / np.maximum(e, 1e-9)) / s ** 2 * front
-        H = np.einsum("nai,naj,n->ij", J, J, w)
-        g = np.einsum("nai,na,n->i", J, r, w)
+        J = pose_jacobian(Xs, fx, fy)                                  # (n, 2, 6)
+        e = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2) * inv_s
+        w = np.where(e <= huber_k, 1.0, huber_k / np.maximum(e, 1e-9)) * inv_s ** 2 * front
+        Jw = J * w[:, None, None]
+        H = Jw.reshape(-1, 6).T @ J.reshape(-1, 6)
+        g = Jw.reshape(-1, 6).T @ r.reshape(-1)
         try:
             dx = np.linalg.solve(H + 1e-9 * np.eye(6), g)
         except np.linalg.LinAlgError:

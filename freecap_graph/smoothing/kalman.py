@@ -195,37 +195,43 @@ class KalmanBank:
             ok = np.isfinite(z[:, 0]) & np.isfinite(sg)
             w = np.where(ok, 1.0 / np.where(ok, sg, 1.0) ** 2, 0.0)
             Lam_l[sl, :, :3, :3] = np.eye(3) * w[:, None, None]
-            eta_l[sl, :, :3] = np.nan_to_num(z) * w[:, None]
-        # flatten camera observations: rows (slot, joint, uv, sigma, camera)
-        rows = []
+            eta_l[sl, :, :3] = np.where(ok[:, None], z, 0.0) * w[:, None]
+        # flatten camera observations: rows (slot, joint, uv, sigma, camera, offset), in
+        # order, then gate them all at once against the prediction
+        parts = []
         for tid, lst in cams.items():
             if tid not in self.slot_of or tid not in lidar:
                 continue
             sl = self.slot_of[tid]
             for wTc, K, smpl_idx, uv, sig, d in lst:
                 ok = np.isfinite(sig) & np.isfinite(uv[:, 0])
-                if not ok.any():
-                    continue
-                j = smpl_idx[ok]
-                # innovation gate against the prediction: S = H P H^T + sigma^2 I
-                uvh, H, zc = projection_jacobian(wTc, K, x_p[sl, j, :3] + d[ok])
-                Sm = H @ P_p[sl, j, :3, :3] @ np.swapaxes(H, 1, 2) + \
-                    (sig[ok] ** 2)[:, None, None] * np.eye(2)
-                r = uv[ok] - uvh
-                m2 = np.einsum("na,nab,nb->n", r, np.linalg.inv(Sm), r)
-                g = (m2 <= p.gate_sigmas ** 2) & (zc > 0.3)
-                if g.any():
-                    rows.append((sl, j[g], uv[ok][g], sig[ok][g], wTc, K, d[ok][g]))
+                if ok.any():
+                    parts.append((sl, smpl_idx[ok], uv[ok], sig[ok], wTc, K, d[ok]))
+        rows = bool(parts)
         x = x_p.copy()
         n_iter = max(p.iterations, 1) if rows else 1
-        if rows:   # every gated observation of the frame as one batch (rows kept in order)
-            b_sl = np.concatenate([np.full(len(r[1]), r[0]) for r in rows])
-            b_j = np.concatenate([r[1] for r in rows])
-            b_uv = np.concatenate([r[2] for r in rows])
-            b_sig = np.concatenate([r[3] for r in rows])
-            b_d = np.concatenate([r[6] for r in rows])
-            b_T = np.concatenate([np.broadcast_to(r[4], (len(r[1]), 4, 4)) for r in rows])
-            b_K = np.concatenate([np.broadcast_to(r[5], (len(r[1]), 3, 3)) for r in rows])
+        if rows:
+            b_sl = np.concatenate([np.full(len(r[1]), r[0]) for r in parts])
+            b_j = np.concatenate([r[1] for r in parts])
+            b_uv = np.concatenate([r[2] for r in parts])
+            b_sig = np.concatenate([r[3] for r in parts])
+            b_d = np.concatenate([r[6] for r in parts])
+            b_T = np.concatenate([np.broadcast_to(r[4], (len(r[1]), 4, 4)) for r in parts])
+            b_K = np.concatenate([np.broadcast_to(r[5], (len(r[1]), 3, 3)) for r in parts])
+            # innovation gate: S = H P H^T + sigma^2 I (2 x 2, inverted in closed form)
+            uvh, H, zc = projection_jacobians(b_T, b_K, x_p[b_sl, b_j, :3] + b_d)
+            Sm = H @ P_p[b_sl, b_j, :3, :3] @ np.swapaxes(H, 1, 2)
+            Sm[:, 0, 0] += b_sig ** 2
+            Sm[:, 1, 1] += b_sig ** 2
+            r = b_uv - uvh
+            det = Sm[:, 0, 0] * Sm[:, 1, 1] - Sm[:, 0, 1] * Sm[:, 1, 0]
+            m2 = (Sm[:, 1, 1] * r[:, 0] ** 2 - (Sm[:, 0, 1] + Sm[:, 1, 0]) * r[:, 0] * r[:, 1]
+                  + Sm[:, 0, 0] * r[:, 1] ** 2) / det
+            g = (m2 <= p.gate_sigmas ** 2) & (zc > 0.3)
+            rows = bool(g.any())
+            n_iter = max(p.iterations, 1) if rows else 1
+            b_sl, b_j, b_uv, b_sig, b_d, b_T, b_K = (a[g] for a in (b_sl, b_j, b_uv, b_sig, b_d,
+                                                                   b_T, b_K))
         for _ in range(n_iter):
             Lam = Lam0 + Lam_l
             eta = eta0 + eta_l
@@ -279,7 +285,7 @@ class KalmanBank:
         Lf = np.nan_to_num(L)
         jj = np.arange(24)
         every = slice(None)
-        for _ in range(2):
+        for it in range(2):
             # blocks of H (n, 24, 3, 24, 3) and g (n, 24, 3), filled by index (no Python
             # loop over joints and bones: this ran at every frame)
             H = np.zeros((n, 24, 3, 24, 3))
@@ -298,9 +304,13 @@ class KalmanBank:
             np.add.at(g, (every, c), -gr)
             np.add.at(g, (every, a), gr)
             H = H.reshape(n, 72, 72)
-            dx = np.linalg.solve(H, g.reshape(n, 72, 1))[..., 0]
+            if it == 0:
+                dx = np.linalg.solve(H, g.reshape(n, 72, 1))[..., 0]
+            else:   # the last step's inverse is also the covariance: one factorisation
+                Hinv = np.linalg.inv(H)
+                dx = (Hinv @ g.reshape(n, 72, 1))[..., 0]
             xv = xv + dx.reshape(n, 24, 3)
-        Hinv = np.linalg.inv(H).reshape(n, 24, 3, 24, 3)
+        Hinv = Hinv.reshape(n, 24, 3, 24, 3)
         Pnew = np.swapaxes(Hinv[:, jj, :, jj, :], 0, 1)            # (n, 24, 3, 3)
         # velocities: x_v += P_vp P_pp^-1 (p_new - p_old) per joint
         Pvp = P[sl, :, 3:, :3]

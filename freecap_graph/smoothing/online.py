@@ -45,6 +45,12 @@ log = logging.getLogger(__name__)
 _BONES = SMPL24.bones
 
 
+def _finite0(x: np.ndarray) -> np.ndarray:
+    """``x`` with NaN (and inf) as 0 (``np.nan_to_num`` without its large-value fill, and
+    several times faster on the small arrays of one frame)."""
+    return np.where(np.isfinite(x), x, 0.0)
+
+
 @dataclass(frozen=True)
 class OnlineParams:
     """Parameters of the online estimator.
@@ -127,6 +133,12 @@ class CameraObs:
         """(24, 3) joints -> (M, 3) keypoint positions."""
         if self.weights is None:
             return joints[self.smpl_idx]
+        return self.weights @ joints
+
+    def landmarks_many(self, joints: np.ndarray) -> np.ndarray:
+        """(n, 24, 3) joints -> (n, M, 3) keypoint positions."""
+        if self.weights is None:
+            return joints[:, self.smpl_idx]
         return self.weights @ joints
 
 
@@ -388,17 +400,19 @@ class _KalmanStage:
         p = self.params
         lid_in, cam_in = {}, {}
         for tid, lo in lidar.items():
-            rng = float(np.linalg.norm(np.nan_to_num(lo.kp[0, :2])))
+            kp0 = _finite0(lo.kp)
+            rng = float(np.linalg.norm(kp0[0, :2]))
             sig = F.lidar_sigma_m(lo.conf, np.full(24, rng), np.full(24, lo.num_points), p)
             lid_in[tid] = (lo.kp, np.where(np.isfinite(lo.kp[:, 0]), sig, np.inf))
             lst = []
             for wTc, K, smpl_idx, offset_m, kpc, d in cams.get(tid, []):
-                X = np.nan_to_num(lo.kp)[smpl_idx] + np.nan_to_num(d)
+                d0 = _finite0(d)
+                X = kp0[smpl_idx] + d0
                 depth = (X - wTc[:3, 3]) @ wTc[:3, 2]
                 ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & \
                     (depth > 0.3) & np.isfinite(d[:, 0])
                 sp = F.reprojection_sigma_px(kpc[:, 2], offset_m, depth, K[0, 0], p)
-                lst.append((wTc, K, smpl_idx, kpc[:, :2], np.where(ok, sp, np.inf), np.nan_to_num(d)))
+                lst.append((wTc, K, smpl_idx, kpc[:, :2], np.where(ok, sp, np.inf), d0))
             cam_in[tid] = lst
         lengths = self._bone_lengths(lidar) if p.bones.enabled else None
         self.bank.step(k, t, lid_in, cam_in, lengths, _BONES)
@@ -521,29 +535,28 @@ class OnlineEstimator:
         if init is None:
             init = cam.coarse_wTc
         meas = None
-        if init is not None:
-            Xs, uvs, sigs = [], [], []
-            for tid, kp in cam.people.items():
-                lo = frame.lidar.get(tid)
-                if lo is None:
-                    continue
-                X = cam.landmarks(lo.kp)
-                conf_l = lo.conf[cam.smpl_idx]
-                depth = (np.nan_to_num(X) - init[:3, 3]) @ init[:3, 2]
-                ok = (kp[:, 2] >= p.reprojection.min_conf) & np.isfinite(kp[:, 0]) & \
-                    np.isfinite(X[:, 0]) & (conf_l >= p.lidar.min_conf) & (depth > 0.3)
-                rng = float(np.linalg.norm(np.nan_to_num(lo.kp[0, :2])))
-                sl = F.lidar_sigma_m(conf_l, np.full(len(X), rng), np.full(len(X), lo.num_points), p)
-                sp = F.reprojection_sigma_px(kp[:, 2], cam.offset_m, depth, cam.K[0, 0], p)
-                # first-order marginalisation of the LiDAR point: sigma_px^2 + (f sigma_m / z)^2
-                seff = np.sqrt(sp ** 2 + (cam.K[0, 0] * sl / np.maximum(depth, 0.3)) ** 2)
-                Xs.append(X)
-                uvs.append(kp[:, :2])
-                sigs.append(np.where(ok, seff, np.inf))
-            if Xs:
-                meas = resect(init, cam.K, np.concatenate(Xs), np.concatenate(uvs),
-                              np.concatenate(sigs), p.reprojection.huber_k,
-                              min_points=p.observability.min_points)
+        tids = [tid for tid in cam.people if tid in frame.lidar]
+        if init is not None and tids:
+            # every person the camera sees at once: (n, M, .) stacks
+            los = [frame.lidar[tid] for tid in tids]
+            kp = np.stack([cam.people[tid] for tid in tids])                 # (n, M, 3)
+            J = np.stack([lo.kp for lo in los])                               # (n, 24, 3)
+            X = cam.landmarks_many(J)                                         # (n, M, 3)
+            conf_l = np.stack([lo.conf for lo in los])[:, cam.smpl_idx]       # (n, M)
+            depth = (_finite0(X) - init[:3, 3]) @ init[:3, 2]
+            ok = (kp[..., 2] >= p.reprojection.min_conf) & np.isfinite(kp[..., 0]) & \
+                np.isfinite(X[..., 0]) & (conf_l >= p.lidar.min_conf) & (depth > 0.3)
+            rng = np.linalg.norm(_finite0(J[:, 0, :2]), axis=-1)              # (n,)
+            npts = np.array([lo.num_points for lo in los], float)
+            M = X.shape[1]
+            sl = F.lidar_sigma_m(conf_l, np.repeat(rng[:, None], M, 1),
+                                 np.repeat(npts[:, None], M, 1), p)
+            sp = F.reprojection_sigma_px(kp[..., 2], cam.offset_m, depth, cam.K[0, 0], p)
+            # first-order marginalisation of the LiDAR point: sigma_px^2 + (f sigma_m / z)^2
+            seff = np.sqrt(sp ** 2 + (cam.K[0, 0] * sl / np.maximum(depth, 0.3)) ** 2)
+            meas = resect(init, cam.K, X.reshape(-1, 3), kp[..., :2].reshape(-1, 2),
+                          np.where(ok, seff, np.inf).reshape(-1), p.reprojection.huber_k,
+                          min_points=p.observability.min_points)
         tr.update(frame.k, frame.t_s, cam.coarse_wTc, meas, self.online.camera_reset_s)
 
     def step(self, frame: FrameInput) -> StepOutput:
@@ -578,13 +591,15 @@ class OnlineEstimator:
             poses[cam.camera_id] = wTc
             if not ok:
                 continue
-            for tid, kp in cam.people.items():
-                lo = fd.lidar.get(tid)
-                if lo is None:
-                    continue
-                # landmark offset from its main joint, from this frame's LiDAR keypoints
-                d = cam.landmarks(lo.kp) - lo.kp[cam.smpl_idx]
-                cams.setdefault(tid, []).append((wTc, cam.K, cam.smpl_idx, cam.offset_m, kp, d))
+            tids = [tid for tid in cam.people if tid in fd.lidar]
+            if not tids:
+                continue
+            # landmark offsets from their main joints, from this frame's LiDAR keypoints
+            J = np.stack([fd.lidar[tid].kp for tid in tids])
+            D = cam.landmarks_many(J) - J[:, cam.smpl_idx]
+            for tid, d in zip(tids, D):
+                cams.setdefault(tid, []).append((wTc, cam.K, cam.smpl_idx, cam.offset_m,
+                                                 cam.people[tid], d))
         return cams, poses, valid
 
     def _person_step(self, fd: FrameInput, out: StepOutput) -> None:
