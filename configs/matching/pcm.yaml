@@ -63,3 +63,4 @@ streaming:
   backlog_frames_per_call: 6   # frames from before the clock offset was known: caught up 6 per call
   wait_for_decisions: true     # false: never wait for a late re-check (live capture; not reproducible)
   pose_lidar_frames_only: true # online poses only at the camera frames nearest a LiDAR frame
+  retain_all_frames: true      # keep every frame for finish() (= batch); false: bounded memory (live)

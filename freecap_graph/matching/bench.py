@@ -143,8 +143,8 @@ class _Truth:
         self.core = core
 
     def frame(self, f: int) -> tuple[list[Pair], set[int], set[int]]:
-        lids = self.core.lidar_presence.per_frame[f].tolist()
-        cids = self.core.camera_presence.per_frame[f].tolist()
+        lids = self.core.lidar_presence.ids_at(f).tolist()
+        cids = self.core.camera_presence.ids_at(f).tolist()
         by_person: dict[int, int] = {}
         for a in sorted(lids):
             p = self.lperson.get(a, -1)

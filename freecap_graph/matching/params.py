@@ -307,6 +307,14 @@ class StreamingParams:
             frame, the ones a LiDAR-rate consumer uses (a third of the frames for 30 fps
             against 10 Hz); the others get associations but no pose. The final decision
             (``finish``) poses every frame either way.
+        retain_all_frames: keep every processed frame, so that ``finish`` can decide on all
+            of them (it then equals the batch ``run_pcm``); memory grows with the session.
+            False (a live stream): per-frame state older than an online re-check can touch
+            (the last ``recheck_window_frames`` frames, freed in steps of a tenth of that)
+            and LiDAR frames no camera frame still to come interpolates from are freed as
+            the stream goes, so memory stays bounded however long it runs. The online
+            output (every ``FrameUpdate``, ``summary``) is the same either way; ``finish``
+            then raises (use ``summary``).
     """
 
     recheck_every_frames: int = 150
@@ -319,6 +327,7 @@ class StreamingParams:
     pose_lidar_frames_only: bool = True
     backlog_frames_per_call: int = 6
     wait_for_decisions: bool = True
+    retain_all_frames: bool = True
 
     def __post_init__(self) -> None:
         _positive(self, "recheck_every_frames", "recheck_unmatched_frames", "degrade_m",

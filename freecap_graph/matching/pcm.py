@@ -201,6 +201,32 @@ def _load_body_model(name: str):
 
 # --- accumulators -----------------------------------------------------------------------
 
+def _slice_frames(cf: CameraFrames, a: int, b: int) -> CameraFrames:
+    """Frames a..b-1 of ``cf`` (copies, so that the rest can be freed; same track ids)."""
+    return dataclasses.replace(
+        cf, timestamps_s=cf.timestamps_s[a:b].copy(), frame_index=cf.frame_index[a:b].copy(),
+        **{k: getattr(cf, k)[:, a:b].copy()
+           for k in ("X", "X24", "lidar_bp", "x", "xf", "camera_bp")})
+
+
+def _mirror_sums(cf: CameraFrames, pairs: list[Pair]) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) quantised sums and counts over ``cf``'s frames of the cosine similarity of
+    each pair's body poses with the LiDAR one mirrored left/right (0 for a pair whose
+    tracks ``cf`` does not hold)."""
+    mq = np.zeros(len(pairs), np.int64)
+    mn = np.zeros(len(pairs), np.int64)
+    lrow = {int(v): k for k, v in enumerate(cf.lidar_ids)}
+    crow = {int(v): k for k, v in enumerate(cf.camera_ids)}
+    for k, (a, b) in enumerate(pairs):
+        if a in lrow and b in crow:
+            lu = mirror_unit_pose(normalise_body_pose(cf.lidar_bp[lrow[a]]))
+            cu = normalise_body_pose(cf.camera_bp[crow[b]])
+            q, n = quantise_sum(*frame_cosine_similarity(lu[None], cu[None]))
+            mq[k] += q[0, 0]
+            mn[k] += n[0, 0]
+    return mq, mn
+
+
 class _Grid:
     """int64 matrices over (LiDAR id, camera id) that grow as new ids appear."""
 
@@ -252,17 +278,25 @@ class _Grid:
 
 
 class _Presence:
-    """Which track ids are present in which frames (a growable bool matrix)."""
+    """Which track ids are present in which frames (a growable bool matrix).
+
+    Column j of the matrix is frame ``first_frame + j``: :meth:`forget_before` drops the
+    oldest columns (and the rows of tracks absent from all the others), so a stream that
+    forgets as it goes keeps a matrix of bounded size while frame indices keep growing.
+    """
+
+    _MIN_COLUMNS = 256
 
     def __init__(self) -> None:
         self.rows: dict[int, int] = {}
-        self._a = np.zeros((0, 256), bool)
+        self._a = np.zeros((0, self._MIN_COLUMNS), bool)
+        self.first_frame = 0
         self.num_frames = 0
-        self.per_frame: list[np.ndarray] = []
+        self._per_frame: list[np.ndarray] = []     # frames first_frame .. num_frames - 1
 
     def add(self, ids: np.ndarray, present: np.ndarray) -> None:
         """Append frames: ``present`` is (len(ids), F_new) bool."""
-        F0, Fn = self.num_frames, present.shape[1]
+        F0, Fn = self.num_frames - self.first_frame, present.shape[1]
         for v in ids.tolist():
             if v not in self.rows:
                 self.rows[v] = len(self.rows)
@@ -277,18 +311,48 @@ class _Presence:
         if len(r):
             self._a[r, F0:F0 + Fn] = present
         for k in range(Fn):
-            self.per_frame.append(ids[present[:, k]])
+            self._per_frame.append(ids[present[:, k]])
         self.num_frames += Fn
 
+    def ids_at(self, f: int) -> np.ndarray:
+        """Sorted ids present in frame ``f`` (global index, not forgotten)."""
+        if not self.first_frame <= f < self.num_frames:
+            raise IndexError(f"frame {f} is not held (frames {self.first_frame}.."
+                             f"{self.num_frames - 1}; earlier ones were forgotten)")
+        return self._per_frame[f - self.first_frame]
+
     def dense(self) -> tuple[np.ndarray, np.ndarray]:
-        """Sorted ids present in at least one frame and their (len(ids), F) matrix."""
+        """Sorted ids present in at least one held frame and their (len(ids), F) matrix,
+        F = ``num_frames - first_frame`` (column j: frame ``first_frame + j``)."""
+        F = self.num_frames - self.first_frame
         ids = np.array(sorted(self.rows), np.int64)
         if len(ids) == 0:
-            return ids, np.zeros((0, self.num_frames), bool)
+            return ids, np.zeros((0, F), bool)
         r = np.array([self.rows[v] for v in ids.tolist()], np.int64)
-        m = self._a[r, :self.num_frames]
+        m = self._a[r, :F]
         keep = m.any(axis=1)
         return ids[keep], m[keep]
+
+    def forget_before(self, f: int) -> None:
+        """Drop frames < ``f`` (clamped to the frames held); rebuilds the matrix with the
+        remaining columns and only the rows present in one of them."""
+        f = min(int(f), self.num_frames)
+        drop = f - self.first_frame
+        if drop <= 0:
+            return
+        live = self.num_frames - f
+        m = self._a[:, drop:drop + live]
+        kept = [(v, r) for v, r in self.rows.items() if m[r].any()]
+        cap = self._MIN_COLUMNS
+        while cap < live:
+            cap *= 2
+        a = np.zeros((len(kept), cap), bool)
+        if kept:
+            a[:, :live] = m[[r for _, r in kept]]
+        self.rows = {v: k for k, (v, _) in enumerate(kept)}
+        self._a = a
+        del self._per_frame[:drop]
+        self.first_frame = f
 
 
 @dataclass(frozen=True, eq=False)
@@ -299,6 +363,9 @@ class _PairEval:
         pairs: the (sorted) pairs. status: (F,) int8 pose status (0 ok; -1 no pair present).
         R_cw, t_cw: (F, 3, 3), (F, 3). rms_px, mean_err_m: (F,).
         err_m: (n, F) each pair's error, metres at depth (NaN where absent / unusable).
+
+    F is the number of frames the core holds: entry j is frame ``PcmCore.first_frame + j``
+    (all frames, from 0, unless some were forgotten).
     """
 
     pairs: tuple[Pair, ...]
@@ -332,6 +399,11 @@ class PcmCore:
     :class:`PcmResult`. Per-frame poses are cached per (frame, pairs present), so deciding
     again after new frames only computes what changed.
 
+    A live stream frees the per-frame state of old frames with :meth:`forget_before`
+    (aligned frames, OptMatch results, cached poses, presence columns); frame indices stay
+    global and the per-pair sums (body-pose similarity, OptMatch votes and co-presence)
+    keep every frame, so a decision on a window of the frames still held is unchanged.
+
     Args:
         camera_id: the camera's id.
         intrinsics: its intrinsics (keypoints are undistorted during alignment).
@@ -353,6 +425,11 @@ class PcmCore:
         self._starts: list[int] = []
         self._times: list[np.ndarray] = []
         self.num_frames = 0
+        #: frames before this one were forgotten (:meth:`forget_before`); 0: all held
+        self.first_frame = 0
+        self._optmatch_forgotten = 0            # OptMatch frames among the forgotten ones
+        # mirrored body-pose similarity sums of the forgotten frames, per co-present pair
+        self._mirror_forgotten: dict[Pair, tuple[int, int]] = {}
         self.grid = _Grid(("sim_q", "sim_n", "votes", "copresent"))
         self.matches: dict[int, FrameMatch] = {}
         self._pose_cache: dict[tuple, tuple] = {}
@@ -390,7 +467,64 @@ class PcmCore:
         self.num_frames += cf.num_frames
         return range(start, self.num_frames)
 
+    def forget_before(self, f: int) -> None:
+        """Free the per-frame state of frames < ``f`` (clamped to ``num_frames``): aligned
+        frames, OptMatch results, cached poses and presence columns.
+
+        Frame indices stay global (``first_frame`` becomes ``f``). What is kept per track
+        pair is not touched: body-pose similarity, OptMatch votes and co-presence (``grid``)
+        already sum over every frame, and the mirrored body-pose similarity of the frames
+        freed here is added to such sums first. So :meth:`frame_time`,
+        :meth:`frame_inputs`, :meth:`frame_pose` and :meth:`decide` on a window inside the
+        frames held give exactly what they give without forgetting; a frame or window
+        before ``first_frame`` raises, and so does a decision on all frames (the streaming
+        matcher with ``streaming.retain_all_frames`` off calls this as it goes).
+        """
+        f = min(int(f), self.num_frames)
+        if f <= self.first_frame:
+            return
+        chunks, starts, times = [], [], []
+        for cf, start, ts in zip(self._chunks, self._starts, self._times):
+            n = min(cf.num_frames, f - start)          # frames of this chunk to free
+            if n > 0:
+                self._fold_mirror(cf if n == cf.num_frames else _slice_frames(cf, 0, n))
+                if n == cf.num_frames:
+                    continue
+                cf, ts, start = _slice_frames(cf, n, cf.num_frames), ts[n:].copy(), start + n
+            chunks.append(cf)
+            starts.append(start)
+            times.append(ts)
+        self._chunks, self._starts, self._times = chunks, starts, times
+        old = [g for g in self.matches if g < f]
+        for g in old:
+            del self.matches[g]
+        self._optmatch_forgotten += len(old)
+        self._pose_cache = {k: v for k, v in self._pose_cache.items() if k[0] >= f}
+        # (keyed by the frame count they were computed at: only the newest can be used again)
+        self._mirror = {k: v for k, v in self._mirror.items() if k[1] == self.num_frames}
+        self.lidar_presence.forget_before(f)
+        self.camera_presence.forget_before(f)
+        self.first_frame = f
+
+    def _fold_mirror(self, cf: CameraFrames) -> None:
+        """Add the mirrored body-pose similarity sums of ``cf``'s frames, for every pair
+        with a body pose on both sides in one of them, to ``_mirror_forgotten``."""
+        lv = np.isfinite(normalise_body_pose(cf.lidar_bp)[..., 0])          # (P, F)
+        cv = np.isfinite(normalise_body_pose(cf.camera_bp)[..., 0])         # (M, F)
+        r, c = np.nonzero(overlap_frames(lv, cv) > 0)
+        if len(r) == 0:
+            return
+        pairs = [(int(cf.lidar_ids[i]), int(cf.camera_ids[k]))
+                 for i, k in zip(r.tolist(), c.tolist())]
+        mq, mn = _mirror_sums(cf, pairs)
+        for pr, q, n in zip(pairs, mq.tolist(), mn.tolist()):
+            q0, n0 = self._mirror_forgotten.get(pr, (0, 0))
+            self._mirror_forgotten[pr] = (q0 + q, n0 + n)
+
     def _locate(self, f: int) -> tuple[CameraFrames, int]:
+        if f < self.first_frame:
+            raise IndexError(f"frame {f} was forgotten (frames from {self.first_frame} are "
+                             "held)")
         c = bisect.bisect_right(self._starts, f) - 1
         return self._chunks[c], f - self._starts[c]
 
@@ -403,7 +537,7 @@ class PcmCore:
         return float(cf.timestamps_s[local])
 
     def timestamps(self) -> np.ndarray:
-        """(F,) frame stamps on the camera's clock."""
+        """(F,) stamps on the camera's clock of the frames held (all, unless forgotten)."""
         return np.concatenate(self._times) if self._times else np.zeros(0)
 
     def body_joints(self) -> BodyPoseJoints | None:
@@ -437,7 +571,8 @@ class PcmCore:
 
     def ensure_optmatch(self, frames: range | None = None) -> None:
         """OptMatch on every due frame not done yet (body poses posed in one batch)."""
-        todo = [f for f in (range(self.num_frames) if frames is None else frames)
+        todo = [f for f in (range(self.first_frame, self.num_frames) if frames is None
+                            else frames)
                 if self.optmatch_due(f) and f not in self.matches]
         if not todo:
             return
@@ -449,7 +584,8 @@ class PcmCore:
 
     # -- presence ------------------------------------------------------------------------
     def presence(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Sorted ids present in any frame and their (P, F), (M, F) presence matrices."""
+        """Sorted ids present in any frame held and their (P, F), (M, F) presence matrices
+        (F = ``num_frames - first_frame``; column j is frame ``first_frame + j``)."""
         lids, pl = self.lidar_presence.dense()
         cids, pc = self.camera_presence.dense()
         return lids, cids, pl, pc
@@ -496,13 +632,16 @@ class PcmCore:
                  refine: bool | None = None) -> _PairEval:
         """Per-frame poses of ``pairs`` and each pair's per-frame error (metres).
 
-        Only ``frames`` (sorted indices; default all) are posed; the others come back with
-        status -1 and NaN. ``refine`` (default ``pnp.refine_lm``) runs the LM refinement;
-        the decision's intermediate evaluations skip it and only the final one refines.
+        Only ``frames`` (sorted frame indices; default all held) are posed; the others come
+        back with status -1 and NaN. ``refine`` (default ``pnp.refine_lm``) runs the LM
+        refinement; the decision's intermediate evaluations skip it and only the final one
+        refines. ``pl``, ``pc`` and the result are over the frames held (see
+        :meth:`presence`).
         """
         refine = self.params.pnp.refine_lm if refine is None else bool(refine)
         pairs_t = tuple(sorted(pairs))
-        F = self.num_frames
+        f0 = self.first_frame
+        F = self.num_frames - f0
         n = len(pairs_t)
         status = np.full(F, -1, np.int8)
         R = np.full((F, 3, 3), np.nan)
@@ -515,32 +654,37 @@ class PcmCore:
         r = np.searchsorted(lids, [a for a, _ in pairs_t])
         c = np.searchsorted(cids, [b for _, b in pairs_t])
         present = pl[r] & pc[c]                                             # (n, F)
-        fr = np.arange(F) if frames is None else np.asarray(frames, np.int64)
-        fr = fr[present[:, fr].any(axis=0)]
+        fr = np.arange(f0, f0 + F) if frames is None else np.asarray(frames, np.int64)
+        if len(fr) and fr[0] < f0:
+            raise IndexError(f"frame {int(fr[0])} was forgotten (frames from {f0} are held)")
+        fr = fr[present[:, fr - f0].any(axis=0)]
         keys, missing = {}, []
         for f in fr.tolist():
-            key = (f, tuple(pairs_t[k] for k in np.flatnonzero(present[:, f]).tolist()), refine)
+            key = (f, tuple(pairs_t[k] for k in np.flatnonzero(present[:, f - f0]).tolist()),
+                   refine)
             keys[f] = key
             if key not in self._pose_cache:
                 missing.append(f)
         if missing:
-            self._compute(pairs_t, np.asarray(missing, np.int64), present, keys, refine)
+            missing_a = np.asarray(missing, np.int64)
+            self._compute(pairs_t, missing_a, present[:, missing_a - f0], keys, refine)
         for f, key in keys.items():
             st, Rf, tf, rf, mf, ef = self._pose_cache[key][:6]
-            status[f], R[f], t[f], rms[f], mean_err[f] = st, Rf, tf, rf, mf
-            err[present[:, f], f] = ef
+            j = f - f0
+            status[j], R[j], t[j], rms[j], mean_err[j] = st, Rf, tf, rf, mf
+            err[present[:, j], j] = ef
         return _PairEval(pairs_t, status, R, t, rms, mean_err, err)
 
-    def _compute(self, pairs_t: tuple[Pair, ...], frames: np.ndarray, present: np.ndarray,
+    def _compute(self, pairs_t: tuple[Pair, ...], frames: np.ndarray, pres: np.ndarray,
                  keys: dict, refine: bool) -> None:
-        """Pose ``frames`` for ``pairs_t`` and cache each frame under ``keys[f]``.
+        """Pose ``frames`` for ``pairs_t`` and cache each frame under ``keys[f]``
+        (``pres``: (n, len(frames)) which pairs are present at each).
 
         Cache records are ``(status, R_cw, t_cw, rms_px, mean_err_m, pair_err_m, used,
         flipped)`` over the pairs present at that frame. A refined pose starts from the
         cached unrefined one of the same frame and pairs where there is one (exactly the
         same result, one PnP and the flip/outlier steps fewer)."""
         Xp, xp, xfp = self._gather(pairs_t, frames)
-        pres = present[:, frames]
         groups = [(np.arange(len(frames)), None)]
         if refine:
             base = [(f, keys[f][1], False) for f in frames.tolist()]
@@ -585,25 +729,27 @@ class PcmCore:
 
     def merge_pose_cache(self, records: list[tuple]) -> None:
         """Add records computed elsewhere (a forked re-check; memoised poses are a pure
-        function of their key, so a record already here is the same)."""
+        function of their key, so a record already here is the same). Records of frames
+        forgotten meanwhile (:meth:`forget_before`) are dropped."""
+        f0 = self.first_frame
         for key, rec in records:
-            self._pose_cache.setdefault(key, rec)
+            if not (f0 and key[0] < f0):
+                self._pose_cache.setdefault(key, rec)
 
     def frame_pose(self, f: int, pairs: list[Pair]) -> tuple[tuple[Pair, ...], tuple] | None:
         """Pose of frame ``f`` from those ``pairs`` present in it (cached, like
         :meth:`evaluate`): ``(present_pairs, (status, R_cw, t_cw, rms_px, mean_err_m,
         pair_err_m))`` or None when no pair is present."""
-        ls = set(self.lidar_presence.per_frame[f].tolist())
-        cs = set(self.camera_presence.per_frame[f].tolist())
+        ls = set(self.lidar_presence.ids_at(f).tolist())
+        cs = set(self.camera_presence.ids_at(f).tolist())
         sub = tuple(sorted((a, b) for a, b in pairs if a in ls and b in cs))
         if not sub:
             return None
         refine = self.params.pnp.refine_lm
         key = (f, sub, refine)
         if key not in self._pose_cache:
-            present = np.zeros((len(sub), f + 1), bool)
-            present[:, f] = True
-            self._compute(sub, np.array([f], np.int64), present, {f: key}, refine)
+            self._compute(sub, np.array([f], np.int64), np.ones((len(sub), 1), bool),
+                          {f: key}, refine)
         return sub, self._pose_cache[key][:6]
 
     def _dense_tracks(self, lids: np.ndarray, cids: np.ndarray, frames: np.ndarray):
@@ -649,8 +795,8 @@ class PcmCore:
         ok = ev.ok & (ev.mean_err_m <= self.params.pnp.max_pose_err_m)
         if P == 0 or M == 0 or not ok.any():
             return out
-        fr = np.flatnonzero(ok)
-        X, x, xf = self._dense_tracks(lids, cids, fr)                          # at fr
+        fr = np.flatnonzero(ok)                                    # (columns of held frames)
+        X, x, xf = self._dense_tracks(lids, cids, fr + self.first_frame)      # at fr
         uv, z = project_per_frame(ev.R_cw[fr], ev.t_cw[fr], self.K, X)         # (P, f, J, .)
         fX = np.isfinite(X).all(axis=-1)
         good = fX & (z > 0)
@@ -731,18 +877,13 @@ class PcmCore:
         Computed on demand (and cached) for the few pairs that need it."""
         todo = [pr for pr in dict.fromkeys(pairs) if (pr, self.num_frames) not in self._mirror]
         if todo:
-            mq = np.zeros(len(todo), np.int64)
-            mn = np.zeros(len(todo), np.int64)
+            old = [self._mirror_forgotten.get(pr, (0, 0)) for pr in todo]
+            mq = np.array([q for q, _ in old], np.int64)
+            mn = np.array([n for _, n in old], np.int64)
             for cf in self._chunks:
-                lrow = {int(v): k for k, v in enumerate(cf.lidar_ids)}
-                crow = {int(v): k for k, v in enumerate(cf.camera_ids)}
-                for k, (a, b) in enumerate(todo):
-                    if a in lrow and b in crow:
-                        lu = mirror_unit_pose(normalise_body_pose(cf.lidar_bp[lrow[a]]))
-                        cu = normalise_body_pose(cf.camera_bp[crow[b]])
-                        q, n = quantise_sum(*frame_cosine_similarity(lu[None], cu[None]))
-                        mq[k] += q[0, 0]
-                        mn[k] += n[0, 0]
+                q, n = _mirror_sums(cf, todo)
+                mq += q
+                mn += n
             sf = mean_similarity(mq, mn, self.params.similarity.min_common_frames)
             for pr, v in zip(todo, sf.tolist()):
                 self._mirror[(pr, self.num_frames)] = v
@@ -908,8 +1049,9 @@ class PcmCore:
                 fr = fr[np.linspace(0, len(fr) - 1, p.optmatch.contest_frames).astype(int)]
             used = [pr for pr, pres in zip(clear, pres_cl[:, fr].any(axis=1)) if pres]
             scores, own = [], []
-            for q in alts:
-                ev = self.evaluate(used + [(q, b)], lids, cids, pl, pc, fr, refine=False)
+            for q in alts:                          # (fr: columns; + first_frame: frames)
+                ev = self.evaluate(used + [(q, b)], lids, cids, pl, pc, fr + self.first_frame,
+                                   refine=False)
                 e = np.minimum(ev.err_m[:, fr], cap)
                 e[:, ev.status[fr] != 0] = cap
                 n = np.isfinite(e).sum(axis=0)
@@ -950,12 +1092,23 @@ class PcmCore:
     def decide(self, window: range | None = None) -> _Decision:
         """Steps 1-6 on all frames so far, or only on the frames of ``window`` (the
         streaming matcher's cheap online re-check; body-pose similarity and OptMatch votes
-        stay those of all frames)."""
+        stay those of all frames).
+
+        Raises:
+            RuntimeError: all frames are asked for but some were forgotten.
+            IndexError: ``window`` starts before the first frame held.
+        """
         p = self.params
+        f0 = self.first_frame
+        if window is None and f0 > 0:
+            raise RuntimeError(f"{self.camera_id}: a decision on all frames needs every "
+                               f"frame, but frames 0..{f0 - 1} were forgotten")
+        if window is not None and window.start < f0:
+            raise IndexError(f"window {window} starts before frame {f0}, the first held")
         lids, cids, pl, pc = self.presence()
         if window is not None:
-            inside = np.zeros(self.num_frames, bool)
-            inside[window.start:window.stop] = True
+            inside = np.zeros(self.num_frames - f0, bool)
+            inside[window.start - f0:max(0, window.stop - f0)] = True
             pl, pc = pl & inside, pc & inside
             keep_l, keep_c = pl.any(axis=1), pc.any(axis=1)
             lids, cids, pl, pc = lids[keep_l], cids[keep_c], pl[keep_l], pc[keep_c]
@@ -1013,7 +1166,8 @@ class PcmCore:
         diag = PcmDiagnostics(
             path=path, lidar_ids=lids, camera_ids=cids, similarity=S,
             c_init=tuple(c_init), gate_translation_var_cm2=jitter, gate_passed=gate_ok,
-            votes=votes, copresent=cop, optmatch_frames=len(self.matches),
+            votes=votes, copresent=cop,
+            optmatch_frames=len(self.matches) + self._optmatch_forgotten,
             rejected=tuple(rejected), completed=tuple(pr for pr in added if pr in set(final)),
             resolved=tuple(resolved))
         return _Decision(tuple(final), ev_final, diag)
@@ -1031,7 +1185,7 @@ class PcmCore:
 
     def build_result(self, d: _Decision) -> PcmResult:
         p = self.params
-        F = self.num_frames
+        F = self.num_frames - self.first_frame
         ev = d.eval
         ok = ev.ok
         wTc = np.full((F, 4, 4), np.nan)

@@ -42,8 +42,19 @@ what a LiDAR-rate consumer uses.
 OptMatch runs on its frames as they arrive, so its votes are always current. At
 :meth:`StreamingPCM.finish` the decision is taken on all frames: the result equals
 :func:`~freecap_graph.matching.pcm.run_pcm` on the same data (tested);
-:meth:`StreamingPCM.summary` ends a stream without it. The matcher keeps
-every processed frame (for that final decision), so memory grows with the session length.
+:meth:`StreamingPCM.summary` ends a stream without it.
+
+Memory. For that final decision the matcher keeps every processed frame by default
+(``streaming.retain_all_frames``), so memory grows with the session length. A live stream
+turns it off: an online re-check only reads the last ``streaming.recheck_window_frames``
+frames (a forked one reads them in its own snapshot), so after each batch of frames the
+per-frame state of older ones is freed (``PcmCore.forget_before``, in steps of a tenth of
+the window), and LiDAR frames older than the one before the next camera frame to process
+(the pair it is interpolated between) are dropped once the clock offset is fixed. The
+per-pair sums (body-pose similarity, OptMatch votes) keep every frame, so every
+:class:`FrameUpdate` is the same as with everything kept (tested); ``finish`` then raises,
+``summary`` ends the stream. What stays grows with the number of track ids seen, not with
+the frames.
 """
 
 from __future__ import annotations
@@ -117,7 +128,8 @@ def _empty_lidar() -> LidarPeople:
 
 
 class _LidarBuffer:
-    """LiDAR frames received so far, as per-frame (ids, arrays) records."""
+    """LiDAR frames received so far (or since the last :meth:`forget_before`), as
+    per-frame (ids, arrays) records."""
 
     def __init__(self) -> None:
         self.times: list[float] = []
@@ -135,6 +147,11 @@ class _LidarBuffer:
             self.frames.append((lp.track_ids[has], lp.keypoints_w[has, f],
                                 lp.keypoint_conf[has, f], lp.body_pose[has, f],
                                 lp.num_points[has, f]))
+
+    def forget_before(self, i: int) -> None:
+        """Drop the frames before index ``i`` (indices then start at 0 again)."""
+        del self.times[:i]
+        del self.frames[:i]
 
     def people(self, i0: int, i1: int) -> LidarPeople:
         """Dense :class:`LidarPeople` of frames i0..i1 (inclusive), union of track ids."""
@@ -210,7 +227,7 @@ class StreamingPCM:
         """Add LiDAR frames (time order); returns updates for camera frames now ready."""
         self._check_open()
         self._lidar.push(lidar)
-        return self._process(final=False)
+        return self._forget(self._process(final=False))
 
     def push_camera(self, people: CameraPeople) -> list[FrameUpdate]:
         """Add camera frames (time order); returns updates for frames already ready."""
@@ -228,10 +245,19 @@ class StreamingPCM:
             self._pending.append((t, people.track_ids[has], people.keypoints_px[has, f],
                                   people.body_pose[has, f]))
             self._pushed += 1
-        return self._process(final=False)
+        return self._forget(self._process(final=False))
 
     def finish(self) -> PcmResult:
-        """Process the remaining camera frames and decide on everything (= batch result)."""
+        """Process the remaining camera frames and decide on everything (= batch result).
+
+        Raises:
+            RuntimeError: ``streaming.retain_all_frames`` is off, so the frames are not all
+                there to decide on (the stream stays open; :meth:`summary` ends it).
+        """
+        if not self.params.streaming.retain_all_frames:
+            raise RuntimeError(f"{self.camera_id}: finish() decides on every frame, but "
+                               "streaming.retain_all_frames is off (bounded memory); use "
+                               "summary() to end the stream")
         if not self._finished:
             self._process(final=True)
             self._finished = True
@@ -362,20 +388,52 @@ class StreamingPCM:
                                  frame_offset=self.core.num_frames)
         frames = self.core.ingest(cf, stamps.timestamps_s)
         if n_back == 0:
-            return [self._online(f) for f in frames]
-        # the decision is taken once the backlog is through, on the newest frames
-        out = [self._backlog(f) for f in frames[:n_back]]
-        self._due = True
-        self._due_reason = self._due_reason or "backlog"
-        self._since_check = max(self._since_check, gap)
-        return out + [self._online(f) for f in frames[n_back:]]
+            out = [self._online(f) for f in frames]
+        else:
+            # the decision is taken once the backlog is through, on the newest frames
+            out = [self._backlog(f) for f in frames[:n_back]]
+            self._due = True
+            self._due_reason = self._due_reason or "backlog"
+            self._since_check = max(self._since_check, gap)
+            out += [self._online(f) for f in frames[n_back:]]
+        return out
+
+    def _forget(self, updates: list[FrameUpdate]) -> list[FrameUpdate]:
+        """Free what no frame still to come can need, if ``retain_all_frames`` is off
+        (after :meth:`_process`: every frame ingested so far has been processed); returns
+        ``updates``.
+
+        The next frame, ``core.num_frames``, may take a re-check on the window of
+        ``recheck_window_frames`` frames ending with it (inline, or forked: the child
+        reads its own snapshot, so later forgetting here cannot reach it) and reads the
+        time of the frame before it (:meth:`_is_lidar_frame`); frames before both are
+        freed, in steps of a tenth of the window. A camera frame at LiDAR time t is
+        interpolated between the last LiDAR frame before t and the first at or after it,
+        and camera frames arrive in time order, so LiDAR frames before the one preceding
+        the next camera frame are dropped, once the clock offset (which reads the LiDAR
+        frames from the start) is fixed (also while no camera frame comes)."""
+        core, sp = self.core, self.params.streaming
+        if sp.retain_all_frames:
+            return updates
+        n = core.num_frames
+        keep = max(0, min(n + 1 - sp.recheck_window_frames, n - 1))
+        if keep - core.first_frame >= max(1, sp.recheck_window_frames // 10):
+            core.forget_before(keep)
+        if self._offset is None or self._last_cam_t is None:
+            return updates
+        t_next = (self._pending[0][0] if self._pending else self._last_cam_t) \
+            + self._offset.offset_s
+        i = bisect.bisect_left(self._lidar.times, t_next) - 1
+        if i > 0:
+            self._lidar.forget_before(i)
+        return updates
 
     def _backlog(self, f: int) -> FrameUpdate:
         core = self.core
         if core.optmatch_due(f):
             core.run_optmatch(f)
-        self._seen_l |= set(core.lidar_presence.per_frame[f].tolist())
-        cset = set(core.camera_presence.per_frame[f].tolist())
+        self._seen_l |= set(core.lidar_presence.ids_at(f).tolist())
+        cset = set(core.camera_presence.ids_at(f).tolist())
         self._seen_c |= cset
         for c in cset:
             self._cam_frames[c] = self._cam_frames.get(c, 0) + 1
@@ -452,8 +510,8 @@ class StreamingPCM:
         core, sp = self.core, self.params.streaming
         if core.optmatch_due(f):
             core.run_optmatch(f)
-        lset = set(core.lidar_presence.per_frame[f].tolist())
-        cset = set(core.camera_presence.per_frame[f].tolist())
+        lset = set(core.lidar_presence.ids_at(f).tolist())
+        cset = set(core.camera_presence.ids_at(f).tolist())
         applied = False
         pend = self._pending_decision
         if pend is not None and f >= pend.apply_at and (sp.wait_for_decisions or pend.done()):

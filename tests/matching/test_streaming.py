@@ -1,4 +1,5 @@
-"""Streaming PCM: same result as batch, and online re-checks on id switches."""
+"""Streaming PCM: same result as batch, online re-checks on id switches, and bounded
+memory without changing the online output."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import numpy as np
 import pytest
 
 from freecap_graph.core.types import CameraPeople, LidarPeople
+from freecap_graph.matching.alignment import align_camera_frames
 from freecap_graph.matching.params import OptMatchParams, PcmParams, TimingParams
-from freecap_graph.matching.pcm import run_pcm
+from freecap_graph.matching.pcm import PcmCore, _slice_frames, run_pcm
 from freecap_graph.matching.streaming import StreamingPCM
 from tests.matching.synth import make_scene
 
@@ -235,9 +237,7 @@ def test_forked_recheck_hands_its_poses_to_the_matcher_cache():
     key = unrefined[0]
     rec = core._pose_cache.pop(key)
     f, pairs, refine = key
-    present = np.zeros((len(pairs), f + 1), bool)
-    present[:, f] = True
-    core._compute(pairs, np.array([f]), present, {f: key}, refine)
+    core._compute(pairs, np.array([f]), np.ones((len(pairs), 1), bool), {f: key}, refine)
     again = core._pose_cache[key]
     assert again[0] == rec[0]
     np.testing.assert_allclose(again[1], rec[1], atol=1e-9)
@@ -258,3 +258,192 @@ def test_pose_cache_marks_and_merge():
     core.merge_pose_cache([(("x",), (2,)), (("y",), (3,))])
     assert core._pose_cache[("x",)] == (1,) and core._pose_cache[("y",)] == (3,)
     assert all(core._pose_cache[k] is v for k, v in before.items())
+
+
+# --- bounded memory (streaming.retain_all_frames off) -------------------------------------
+
+def _streaming(params, **changes):
+    return dataclasses.replace(params, streaming=dataclasses.replace(params.streaming,
+                                                                     **changes))
+
+
+# a short re-check window (and frequent re-checks) so that a 10-12 s stream is many windows
+SHORT = _streaming(PARAMS, recheck_window_frames=40, recheck_every_frames=30,
+                   recheck_unmatched_frames=15)
+
+
+def _key(u):
+    return (u.frame_index, u.timestamp_s, u.wTc.tobytes(), u.valid,
+            np.float64(u.reproj_rms_px).tobytes(), u.associations, u.rechecked)
+
+
+@pytest.mark.parametrize("delay", [0, 4])
+def test_forgetting_leaves_every_frame_update_unchanged(delay):
+    """retain_all_frames off gives the same updates, bit for bit, as keeping everything:
+    inline re-checks (delay 0) and forked ones, with the clock offset estimated, a backlog
+    (the random chunks let camera frames wait for LiDAR), an id switch and people seen by
+    one sensor only."""
+    sc = make_scene(3, 10.0, 21, camera_only=1, lidar_only=1, noise_px=1.0)
+    sc = _split_track(sc, 0, at=90, new_id=99)
+    on = _streaming(SHORT, decision_delay_frames=delay)
+    off = _streaming(on, retain_all_frames=False)
+    s_on, u_on = _stream(sc, on, 5)
+    s_off, u_off = _stream(sc, off, 5)
+    assert len(u_on) == len(sc.camera.people.timestamps_s)
+    assert [_key(u) for u in u_on] == [_key(u) for u in u_off]
+    assert sum(u.rechecked for u in u_on) >= 5 and sum(u.valid for u in u_on) > 50
+    assert s_off.decisions == s_on.decisions
+    # (and it did forget: frames, and LiDAR frames)
+    assert s_off.core.first_frame > 200 and s_on.core.first_frame == 0
+    assert len(s_off._lidar.times) < len(s_on._lidar.times) // 4
+    assert s_off.summary() == s_on.summary()
+    with pytest.raises(RuntimeError, match="retain_all_frames"):
+        s_off.finish()
+    s_on.close()
+
+
+def _live(scene, params, check):
+    """Feed the stream as a live capture would: each LiDAR frame after the camera frames up
+    to its time; ``check(s)`` after every push."""
+    s = StreamingPCM(scene.camera.camera_id, scene.camera.intrinsics, "coco17", params)
+    lp, cp = scene.lidar, scene.camera.people
+    ic, updates = 0, []
+    for il in range(len(lp.timestamps_s)):
+        ic1 = int(np.searchsorted(cp.timestamps_s, lp.timestamps_s[il], side="right"))
+        if ic1 > ic:
+            updates += s.push_camera(_camera_slice(cp, ic, ic1))
+            ic = ic1
+            check(s)
+        updates += s.push_lidar(_lidar_slice(lp, il, il + 1))
+        check(s)
+    return s, updates
+
+
+def _held(s: StreamingPCM) -> dict[str, int]:
+    """How much per-frame state the matcher holds."""
+    core = s.core
+    cache_frames = {k[0] for k in core._pose_cache}
+    assert not cache_frames or min(cache_frames) >= core.first_frame
+    assert all(f >= core.first_frame for f in core.matches)
+    pres = (core.lidar_presence, core.camera_presence)
+    return {
+        "frames": core.num_frames - core.first_frame,
+        "chunk_frames": sum(cf.num_frames for cf in core._chunks),
+        "stamps": sum(len(t) for t in core._times),
+        "optmatch": len(core.matches),
+        "cache_frames": len(cache_frames),
+        "cache": len(core._pose_cache),
+        "mirror": len(core._mirror),
+        "per_frame": max(len(p._per_frame) for p in pres),
+        "columns": max(p._a.shape[1] for p in pres),
+        "rows": max(len(p.rows) for p in pres),
+        "lidar": len(s._lidar.times),
+    }
+
+
+def test_retained_state_is_bounded_by_the_recheck_window():
+    """A stream 9 re-check windows long (new camera ids appear along it) holds at most a
+    window and a tenth of frames, and so on; with everything kept it holds them all."""
+    sc = make_scene(3, 12.0, 22, noise_px=1.0)
+    sc = _split_track(sc, 0, at=90, new_id=99)
+    sc = _split_track(sc, 1, at=200, new_id=98)
+    sp = SHORT.streaming
+    W = sp.recheck_window_frames
+    F = len(sc.camera.people.timestamps_s)
+    assert F >= 8 * W
+    # a window, the step it is freed in, and one push of camera frames (a LiDAR period)
+    bound = W + W // 10 + 4
+    peak: dict[str, int] = {}
+
+    def check(s):
+        for k, v in _held(s).items():
+            # (LiDAR frames are all kept until the clock offset, which reads them, is fixed)
+            if k != "lidar" or s.offset is not None:
+                peak[k] = max(peak.get(k, 0), v)
+
+    s, updates = _live(sc, _streaming(SHORT, retain_all_frames=False), check)
+    assert len(updates) == F and sum(u.valid for u in updates) > F // 4
+    assert peak["frames"] <= bound
+    assert peak["chunk_frames"] <= bound and peak["stamps"] <= bound
+    assert peak["per_frame"] <= bound and peak["columns"] <= 256
+    assert peak["optmatch"] <= bound // SHORT.optmatch.stride_frames + 1
+    assert peak["cache_frames"] <= bound and peak["cache"] <= 4 * bound
+    assert peak["rows"] <= 4                  # 3 tracks in view (the old ids are dropped)
+    assert peak["mirror"] <= 3 * 5
+    assert peak["lidar"] <= 3
+    held = _held(s)
+    s.close()
+    # the same stream with everything kept holds it all
+    s_all, u_all = _live(sc, SHORT, lambda s: None)
+    assert [_key(u) for u in u_all] == [_key(u) for u in updates]
+    full = _held(s_all)
+    s_all.close()
+    assert full["frames"] == full["chunk_frames"] == full["per_frame"] == F
+    assert full["columns"] >= F and full["lidar"] == len(sc.lidar.timestamps_s)
+    assert full["cache_frames"] > 1.5 * bound and full["rows"] == 5
+    assert held["frames"] <= bound < full["frames"]
+
+
+def test_forget_before_keeps_windowed_results():
+    """PcmCore.forget_before: frames, poses and decisions on windows inside the frames
+    held are exactly those of a core that keeps everything; earlier frames raise."""
+    sc = make_scene(3, 6.0, 24, camera_only=1, lidar_only=1, noise_px=1.0)
+    sc = _split_track(sc, 0, at=70, new_id=99)
+    cam = sc.camera
+    cf = align_camera_frames(sc.lidar, cam.people, cam.intrinsics, PARAMS)
+    F = cf.num_frames
+    ref = PcmCore(cam.camera_id, cam.intrinsics, PARAMS)
+    ref.ingest(cf)
+    ref.ensure_optmatch()
+    core = PcmCore(cam.camera_id, cam.intrinsics, PARAMS)
+    a = 0
+    for n in [7, 1, 30, 13, 25, 40, 9] + [F]:           # chunks: forgetting splits some
+        if a < F:
+            core.ingest(_slice_frames(cf, a, min(F, a + n)))
+            core.ensure_optmatch()
+            a += n
+    W = 50
+    for f0 in [37, 38, 51, 90, 91, 120]:
+        core.forget_before(f0)
+        assert core.first_frame == f0
+        assert len(core.timestamps()) == F - f0
+        assert np.array_equal(core.timestamps(), ref.timestamps()[f0:])
+        for f in (f0, f0 + 11, F - 1):
+            assert core.frame_time(f) == ref.frame_time(f)
+            fi, fr = core.frame_inputs(f), ref.frame_inputs(f)
+            assert all(np.array_equal(x, y, equal_nan=True)
+                       for x, y in zip(fi, fr))
+        for window in (range(f0, min(F, f0 + W)), range(f0 + 5, F)):
+            d, dr = core.decide(window), ref.decide(window)
+            assert d.pairs == dr.pairs and d.pairs
+            assert core.associations(d) == ref.associations(dr)
+            for name in ("status", "R_cw", "t_cw", "rms_px", "mean_err_m"):
+                assert np.array_equal(getattr(d.eval, name), getattr(dr.eval, name)[f0:],
+                                      equal_nan=True)
+            assert np.array_equal(d.eval.err_m, dr.eval.err_m[:, f0:], equal_nan=True)
+            assert d.diagnostics.path == dr.diagnostics.path
+            assert d.diagnostics.optmatch_frames == dr.diagnostics.optmatch_frames
+            assert np.array_equal(d.diagnostics.similarity, dr.diagnostics.similarity,
+                                  equal_nan=True)
+            assert np.array_equal(d.diagnostics.votes, dr.diagnostics.votes)
+            f = window.stop - 1
+            p, pr = core.frame_pose(f, list(d.pairs)), ref.frame_pose(f, list(d.pairs))
+            assert p[0] == pr[0] and all(np.array_equal(x, y, equal_nan=True)
+                                         for x, y in zip(p[1], pr[1]))
+        # the mirrored body-pose similarity (from the frames held and the sums of those
+        # forgotten) of every pair, including tracks that ended before f0
+        pairs = [(int(a), int(b)) for a in sc.lidar.track_ids for b in
+                 cam.people.track_ids]
+        m = core.mirrored_similarity(pairs)
+        assert np.isfinite(m).sum() >= len(pairs) - 4
+        assert np.array_equal(m, ref.mirrored_similarity(pairs), equal_nan=True)
+    with pytest.raises(IndexError):
+        core.frame_time(f0 - 1)
+    with pytest.raises(IndexError):
+        core.frame_pose(f0 - 1, list(d.pairs))
+    with pytest.raises(IndexError):
+        core.decide(range(f0 - 1, F))
+    with pytest.raises(RuntimeError):
+        core.decide()
+    core.forget_before(f0 - 10)                              # (never goes back)
+    assert core.first_frame == f0
