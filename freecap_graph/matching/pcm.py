@@ -66,6 +66,7 @@ from typing import Literal
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from freecap_graph.core.skeleton import NUM_BODY_POSE_JOINTS
 from freecap_graph.core.types import (
     Association,
     CameraIntrinsics,
@@ -101,6 +102,7 @@ from freecap_graph.matching.similarity import (
     mirror_unit_pose,
     normalise_body_pose,
     overlap_frames,
+    paired_cosine_similarity,
     quantise_sum,
 )
 
@@ -209,21 +211,35 @@ def _slice_frames(cf: CameraFrames, a: int, b: int) -> CameraFrames:
            for k in ("X", "X24", "lidar_bp", "x", "xf", "camera_bp")})
 
 
+def _mirror_units(lidar_bp: np.ndarray, camera_bp: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(P, F, 69) mirrored unit LiDAR body poses and (M, F, 69) unit camera ones of
+    (P, F, 23, 3), (M, F, 23, 3) body poses, C-contiguous (the inputs made C-contiguous
+    first: each row is then normalised the same way, whatever array it came in)."""
+    lu = mirror_unit_pose(normalise_body_pose(np.ascontiguousarray(lidar_bp)))
+    cu = normalise_body_pose(np.ascontiguousarray(camera_bp))
+    return np.ascontiguousarray(lu), np.ascontiguousarray(cu)
+
+
 def _mirror_sums(cf: CameraFrames, pairs: list[Pair]) -> tuple[np.ndarray, np.ndarray]:
     """(n,) quantised sums and counts over ``cf``'s frames of the cosine similarity of
     each pair's body poses with the LiDAR one mirrored left/right (0 for a pair whose
-    tracks ``cf`` does not hold)."""
+    tracks ``cf`` does not hold). The same bit for bit however the frames are split into
+    chunks and however many pairs are asked for
+    (:func:`~freecap_graph.matching.similarity.paired_cosine_similarity`), so
+    ``PcmCore.forget_before`` can sum the frames it frees ahead of time."""
     mq = np.zeros(len(pairs), np.int64)
     mn = np.zeros(len(pairs), np.int64)
     lrow = {int(v): k for k, v in enumerate(cf.lidar_ids)}
     crow = {int(v): k for k, v in enumerate(cf.camera_ids)}
-    for k, (a, b) in enumerate(pairs):
-        if a in lrow and b in crow:
-            lu = mirror_unit_pose(normalise_body_pose(cf.lidar_bp[lrow[a]]))
-            cu = normalise_body_pose(cf.camera_bp[crow[b]])
-            q, n = quantise_sum(*frame_cosine_similarity(lu[None], cu[None]))
-            mq[k] += q[0, 0]
-            mn[k] += n[0, 0]
+    sel = [k for k, (a, b) in enumerate(pairs) if a in lrow and b in crow]
+    if sel:
+        r, ri = np.unique([lrow[pairs[k][0]] for k in sel], return_inverse=True)
+        c, ci = np.unique([crow[pairs[k][1]] for k in sel], return_inverse=True)
+        lu, cu = _mirror_units(cf.lidar_bp[r], cf.camera_bp[c])
+        sim, valid = paired_cosine_similarity(lu[ri], cu[ci])                 # (s, F)
+        q, n = quantise_sum(sim.T[:, :, None], valid.T[:, :, None])        # (s, 1)
+        mq[sel], mn[sel] = q[:, 0], n[:, 0]
     return mq, mn
 
 
@@ -264,6 +280,16 @@ class _Grid:
         r, c = self._rows(lids, self._l), self._rows(cids, self._c)
         self._fit()
         np.add.at(self._a[name], (r, c), 1)
+
+    def get_pairs(self, name: str, lids, cids) -> np.ndarray:
+        """(n,) values at each (lids[k], cids[k]), 0 for ids never added."""
+        a = self._a[name]
+        r = np.array([self._l.get(v, -1) for v in np.asarray(lids).tolist()], np.int64)
+        c = np.array([self._c.get(v, -1) for v in np.asarray(cids).tolist()], np.int64)
+        ok = (r >= 0) & (c >= 0)
+        out = np.zeros(len(r), np.int64)
+        out[ok] = a[r[ok], c[ok]]
+        return out
 
     def get(self, name: str, lids, cids) -> np.ndarray:
         """(len(lids), len(cids)) values, 0 for ids never added."""
@@ -342,7 +368,8 @@ class _Presence:
             return
         live = self.num_frames - f
         m = self._a[:, drop:drop + live]
-        kept = [(v, r) for v, r in self.rows.items() if m[r].any()]
+        alive = m.any(axis=1)
+        kept = [(v, r) for v, r in self.rows.items() if alive[r]]
         cap = self._MIN_COLUMNS
         while cap < live:
             cap *= 2
@@ -428,9 +455,9 @@ class PcmCore:
         #: frames before this one were forgotten (:meth:`forget_before`); 0: all held
         self.first_frame = 0
         self._optmatch_forgotten = 0            # OptMatch frames among the forgotten ones
-        # mirrored body-pose similarity sums of the forgotten frames, per co-present pair
-        self._mirror_forgotten: dict[Pair, tuple[int, int]] = {}
-        self.grid = _Grid(("sim_q", "sim_n", "votes", "copresent"))
+        # per (LiDAR, camera) track pair: body-pose similarity sums, OptMatch votes and
+        # co-presence over all frames; mirrored similarity sums of the forgotten frames
+        self.grid = _Grid(("sim_q", "sim_n", "votes", "copresent", "mirror_q", "mirror_n"))
         self.matches: dict[int, FrameMatch] = {}
         self._pose_cache: dict[tuple, tuple] = {}
         self._mirror: dict[tuple, float] = {}   # ((lidar, camera), frames) -> similarity
@@ -473,8 +500,9 @@ class PcmCore:
 
         Frame indices stay global (``first_frame`` becomes ``f``). What is kept per track
         pair is not touched: body-pose similarity, OptMatch votes and co-presence (``grid``)
-        already sum over every frame, and the mirrored body-pose similarity of the frames
-        freed here is added to such sums first. So :meth:`frame_time`,
+        already sum over every frame, and the mirrored body-pose similarity (summed on
+        demand over the frames held) of the frames freed here is added to per-pair sums
+        first (exactly: see ``_mirror_sums``). So :meth:`frame_time`,
         :meth:`frame_inputs`, :meth:`frame_pose` and :meth:`decide` on a window inside the
         frames held give exactly what they give without forgetting; a frame or window
         before ``first_frame`` raises, and so does a decision on all frames (the streaming
@@ -483,11 +511,11 @@ class PcmCore:
         f = min(int(f), self.num_frames)
         if f <= self.first_frame:
             return
-        chunks, starts, times = [], [], []
+        chunks, starts, times, freed = [], [], [], []
         for cf, start, ts in zip(self._chunks, self._starts, self._times):
             n = min(cf.num_frames, f - start)          # frames of this chunk to free
             if n > 0:
-                self._fold_mirror(cf if n == cf.num_frames else _slice_frames(cf, 0, n))
+                freed.append(cf if n == cf.num_frames else _slice_frames(cf, 0, n))
                 if n == cf.num_frames:
                     continue
                 cf, ts, start = _slice_frames(cf, n, cf.num_frames), ts[n:].copy(), start + n
@@ -495,6 +523,7 @@ class PcmCore:
             starts.append(start)
             times.append(ts)
         self._chunks, self._starts, self._times = chunks, starts, times
+        self._fold_mirror(freed)
         old = [g for g in self.matches if g < f]
         for g in old:
             del self.matches[g]
@@ -506,25 +535,46 @@ class PcmCore:
         self.camera_presence.forget_before(f)
         self.first_frame = f
 
-    def _fold_mirror(self, cf: CameraFrames) -> None:
-        """Add the mirrored body-pose similarity sums of ``cf``'s frames, for every pair
-        with a body pose on both sides in one of them, to ``_mirror_forgotten``."""
-        lv = np.isfinite(normalise_body_pose(cf.lidar_bp)[..., 0])          # (P, F)
-        cv = np.isfinite(normalise_body_pose(cf.camera_bp)[..., 0])         # (M, F)
-        r, c = np.nonzero(overlap_frames(lv, cv) > 0)
-        if len(r) == 0:
+    def _fold_mirror(self, freed: list[CameraFrames]) -> None:
+        """Add the mirrored body-pose similarity sums of the ``freed`` frames, every pair of
+        their tracks at once (the same values as ``_mirror_sums``: each frame's value only
+        depends on the two poses), to the grid."""
+        if not freed:
             return
-        pairs = [(int(cf.lidar_ids[i]), int(cf.camera_ids[k]))
-                 for i, k in zip(r.tolist(), c.tolist())]
-        mq, mn = _mirror_sums(cf, pairs)
-        for pr, q, n in zip(pairs, mq.tolist(), mn.tolist()):
-            q0, n0 = self._mirror_forgotten.get(pr, (0, 0))
-            self._mirror_forgotten[pr] = (q0 + q, n0 + n)
+        lids = np.unique(np.concatenate([cf.lidar_ids for cf in freed]))
+        cids = np.unique(np.concatenate([cf.camera_ids for cf in freed]))
+        P, M, F = len(lids), len(cids), sum(cf.num_frames for cf in freed)
+        if P == 0 or M == 0:
+            return
+        # the freed frames as one chunk over the union of their tracks (NaN: absent)
+        lbp = np.full((P, F, NUM_BODY_POSE_JOINTS, 3), np.nan)
+        cbp = np.full((M, F, NUM_BODY_POSE_JOINTS, 3), np.nan)
+        t = 0
+        for cf in freed:
+            lbp[np.searchsorted(lids, cf.lidar_ids), t:t + cf.num_frames] = cf.lidar_bp
+            cbp[np.searchsorted(cids, cf.camera_ids), t:t + cf.num_frames] = cf.camera_bp
+            t += cf.num_frames
+        q = np.zeros((P, M), np.int64)
+        n = np.zeros((P, M), np.int64)
+        step = max(1, 2 ** 14 // (P * M))                # (bounded temporaries)
+        for t0 in range(0, F, step):
+            lu, cu = _mirror_units(lbp[:, t0:t0 + step], cbp[:, t0:t0 + step])
+            sim, valid = paired_cosine_similarity(lu[:, None], cu[None])     # (P, M, f)
+            dq, dn = quantise_sum(sim.transpose(2, 0, 1), valid.transpose(2, 0, 1))
+            q += dq
+            n += dn
+        self.grid.add("mirror_q", lids, cids, q)
+        self.grid.add("mirror_n", lids, cids, n)
+
+    def _check_held(self, frames: np.ndarray) -> None:
+        """Raise IndexError if a frame of ``frames`` (sorted) was forgotten."""
+        if len(frames) and frames[0] < self.first_frame:
+            raise IndexError(f"frame {int(frames[0])} was forgotten (frames from "
+                             f"{self.first_frame} are held)")
 
     def _locate(self, f: int) -> tuple[CameraFrames, int]:
         if f < self.first_frame:
-            raise IndexError(f"frame {f} was forgotten (frames from {self.first_frame} are "
-                             "held)")
+            self._check_held(np.array([f]))                 # (raises)
         c = bisect.bisect_right(self._starts, f) - 1
         return self._chunks[c], f - self._starts[c]
 
@@ -593,6 +643,7 @@ class PcmCore:
     # -- per-frame poses -----------------------------------------------------------------
     def _gather(self, pairs: tuple[Pair, ...], frames: np.ndarray):
         """(n, len(frames), J, .) LiDAR joints and keypoints of each pair at ``frames``."""
+        self._check_held(frames)
         n = len(pairs)
         J = self._chunks[0].X.shape[2]
         Xp = np.full((n, len(frames), J, 3), np.nan)
@@ -655,8 +706,7 @@ class PcmCore:
         c = np.searchsorted(cids, [b for _, b in pairs_t])
         present = pl[r] & pc[c]                                             # (n, F)
         fr = np.arange(f0, f0 + F) if frames is None else np.asarray(frames, np.int64)
-        if len(fr) and fr[0] < f0:
-            raise IndexError(f"frame {int(fr[0])} was forgotten (frames from {f0} are held)")
+        self._check_held(fr)
         fr = fr[present[:, fr - f0].any(axis=0)]
         keys, missing = {}, []
         for f in fr.tolist():
@@ -758,6 +808,7 @@ class PcmCore:
         holding those frames are read, so a windowed decision costs the same however long
         the stream has run."""
         frames = np.asarray(frames, np.int64)
+        self._check_held(frames)
         n = len(frames)
         J = self._chunks[0].X.shape[2]
         X = np.full((len(lids), n, J, 3), np.nan)
@@ -877,9 +928,9 @@ class PcmCore:
         Computed on demand (and cached) for the few pairs that need it."""
         todo = [pr for pr in dict.fromkeys(pairs) if (pr, self.num_frames) not in self._mirror]
         if todo:
-            old = [self._mirror_forgotten.get(pr, (0, 0)) for pr in todo]
-            mq = np.array([q for q, _ in old], np.int64)
-            mn = np.array([n for _, n in old], np.int64)
+            la, ca = [a for a, _ in todo], [b for _, b in todo]
+            mq = self.grid.get_pairs("mirror_q", la, ca)     # (frames forgotten)
+            mn = self.grid.get_pairs("mirror_n", la, ca)
             for cf in self._chunks:
                 q, n = _mirror_sums(cf, todo)
                 mq += q

@@ -84,6 +84,30 @@ def frame_cosine_similarity(lidar_unit: np.ndarray, camera_unit: np.ndarray
     return sim, valid
 
 
+def paired_cosine_similarity(lidar_unit: np.ndarray, camera_unit: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame cosine similarity of given pairs of body poses.
+
+    Each value is the sum of a contiguous row of 69 products (``np.add.reduce`` along the
+    last axis of a C-contiguous array), so it is the same to the last bit however many
+    pairs and frames are passed at once (``einsum``, as in
+    :func:`frame_cosine_similarity`, can differ in the last bits with the shapes): sums
+    over frames split into parts in any way are reproducible.
+
+    Args:
+        lidar_unit, camera_unit: (..., T, 69) outputs of :func:`normalise_body_pose` (or
+            their mirror images), broadcast against each other: e.g. (n, T, 69) each for n
+            pairs, or (P, 1, T, 69) and (1, M, T, 69) for every pair.
+
+    Returns:
+        sim: (..., T) cosine similarity, 0 where ``valid`` is False.
+        valid: (..., T) bool, both poses present.
+    """
+    valid = np.isfinite(lidar_unit[..., 0]) & np.isfinite(camera_unit[..., 0])
+    dots = np.add.reduce(np.ascontiguousarray(lidar_unit * camera_unit), axis=-1)
+    return np.where(valid, dots, 0.0), valid
+
+
 def quantise_sum(sim: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Order-independent sums over frames of (T, P, M) similarities.
 

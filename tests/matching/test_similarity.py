@@ -13,7 +13,9 @@ from freecap_graph.matching.similarity import (
     frame_cosine_similarity,
     hungarian,
     mean_similarity,
+    mirror_unit_pose,
     normalise_body_pose,
+    paired_cosine_similarity,
     quantise_sum,
 )
 
@@ -110,6 +112,28 @@ def test_cosine_similarity_and_mean():
     # order independence of the quantised sums
     q2, _ = quantise_sum(sim[::-1], valid[::-1])
     assert np.array_equal(q, q2)
+
+
+def test_paired_cosine_similarity_does_not_depend_on_how_frames_and_pairs_are_split():
+    """The per-frame values are the same to the last bit for every pair at once, one pair,
+    one frame or any run of frames, from any memory layout (the streaming matcher sums
+    the frames it forgets ahead of time); they agree with frame_cosine_similarity."""
+    rng = np.random.default_rng(3)
+    lu = mirror_unit_pose(normalise_body_pose(rng.normal(size=(5, 40, 23, 3))))  # (strided)
+    cu = normalise_body_pose(rng.normal(size=(4, 40, 23, 3)))
+    lu[1, 7] = np.nan
+    full, valid = paired_cosine_similarity(lu[:, None], cu[None])          # (5, 4, 40)
+    ref, ref_valid = frame_cosine_similarity(lu, cu)
+    assert np.array_equal(valid, ref_valid.transpose(1, 2, 0))
+    assert np.allclose(full, ref.transpose(1, 2, 0), atol=1e-15, rtol=0)
+    assert full[1, 0, 7] == 0.0 and not valid[1, :, 7].any()
+    for p, m, (a, b) in itertools.product(range(5), range(4), [(0, 40), (0, 1), (7, 8),
+                                                                (3, 5), (11, 40)]):
+        one, _ = paired_cosine_similarity(lu[p:p + 1, a:b].copy(), cu[m:m + 1, a:b])
+        assert np.array_equal(one[0], full[p, m, a:b])
+    r, c = np.array([4, 0, 2, 2]), np.array([1, 3, 0, 2])
+    some, _ = paired_cosine_similarity(lu[r], cu[c])
+    assert np.array_equal(some, full[r, c])
 
 
 def test_assign_tracks_repairs_a_fragment_forced_onto_the_wrong_track():

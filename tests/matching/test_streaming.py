@@ -447,3 +447,41 @@ def test_forget_before_keeps_windowed_results():
         core.decide()
     core.forget_before(f0 - 10)                              # (never goes back)
     assert core.first_frame == f0
+
+
+def test_forget_before_keeps_contests_and_completion():
+    """The contest and completion steps (which pose and read frames by column of the
+    presence matrices) give what a core that keeps everything gives: a LiDAR-only person
+    tied in the votes with the true partner of a camera track, everyone with the same body
+    pose, on a window after forgotten frames (as in test_contest.py)."""
+    sc = make_scene(4, 4.0, 11, sync_body_pose=True, lidar_only=1, noise_px=1.0,
+                    lidar_noise_m=0.01)
+    a, b = min(sc.gt_pairs)
+    x = int(max(set(sc.lidar.track_ids.tolist()) - {p for p, _ in sc.gt_pairs}))
+    clear = sorted(sc.gt_pairs - {(a, b)})
+    cand = sorted(clear + [(x, b)])
+    cam = sc.camera
+    cf = align_camera_frames(sc.lidar, cam.people, cam.intrinsics, PARAMS)
+    F = cf.num_frames
+    window = range(50, F)
+    out = []
+    for f0 in (0, 40):
+        core = PcmCore(cam.camera_id, cam.intrinsics, PARAMS)
+        core.ingest(cf)
+        core.forget_before(f0)
+        lids, cids, pl, pc = core.presence()                # restricted to the window
+        inside = np.zeros(pl.shape[1], bool)
+        inside[window.start - f0:window.stop - f0] = True
+        pl, pc = pl & inside, pc & inside
+        votes = np.zeros((len(lids), len(cids)), np.int64)
+        for (p, m), v in {**{pr: 6 for pr in clear}, (x, b): 3, (a, b): 3}.items():
+            votes[np.searchsorted(lids, p), np.searchsorted(cids, m)] = v
+        cop = np.full(votes.shape, 6, np.int64)
+        S, _ = core.c_init(lids, cids, pl, pc)
+        pairs, changed = core.resolve_contested(cand, votes, cop, S, lids, cids, pl, pc)
+        ev = core.evaluate(clear, lids, cids, pl, pc, np.arange(window.start, window.stop))
+        out.append((pairs, changed, core.completion_costs(ev, lids, cids, pl, pc)))
+    (p0, ch0, c0), (p1, ch1, c1) = out
+    assert set(p0) == sc.gt_pairs and ch0 == [(x, b)]
+    assert p1 == p0 and ch1 == ch0
+    assert np.isfinite(c0).sum() >= 16 and np.array_equal(c0, c1, equal_nan=True)
