@@ -84,6 +84,10 @@ class _CameraFeed:
         from freecap_graph.matching.streaming import StreamingPCM
 
         pp = pcm_params or PcmParams()
+        # a live stream ends with ``summary``, never with the hindsight ``finish``: the
+        # matcher keeps only what its online re-checks can reach (bounded memory)
+        pp = dataclasses.replace(pp, streaming=dataclasses.replace(pp.streaming,
+                                                                   retain_all_frames=False))
         self.cam, self.lp, self.graph = cam, lp, graph
         self.cid = cam.camera_id
         self.spcm = StreamingPCM(cam.camera_id, cam.intrinsics, cam.people.convention, pp)
