@@ -342,6 +342,10 @@ class StreamingPCM:
     def _set_offset(self, est: OffsetEstimate) -> None:
         self._offset = est
         self.core.offset = est
+        # the frames waiting now are the backlog: the catch-up counts arrivals from here
+        # (else the first call took the whole window at once: a 0.3-0.45 s stall per
+        # camera of a live stream)
+        self._pushed = 0
 
     def _process(self, final: bool) -> list[FrameUpdate]:
         t_l = self._lidar.times

@@ -10,14 +10,22 @@ import pytest
 
 from freecap_graph.core.types import CameraPeople, LidarPeople
 from freecap_graph.matching.alignment import align_camera_frames
-from freecap_graph.matching.params import OptMatchParams, PcmParams, TimingParams
+from freecap_graph.matching.params import (
+    OptMatchParams,
+    PcmParams,
+    StreamingParams,
+    TimingParams,
+)
 from freecap_graph.matching.pcm import PcmCore, _slice_frames, run_pcm
 from freecap_graph.matching.streaming import StreamingPCM
 from tests.matching.synth import make_scene
 
-# a short clock-offset window so that these short streams start producing updates early
+# a short clock-offset window so that these short streams start producing updates early,
+# and its backlog caught up at once (these streams are a few seconds long; the live pacing
+# of the catch-up has its own test)
 PARAMS = PcmParams(optmatch=OptMatchParams(lambda0=0.0),
-                   timing=TimingParams(offset_window_s=1.0))
+                   timing=TimingParams(offset_window_s=1.0),
+                   streaming=StreamingParams(backlog_frames_per_call=1000))
 
 
 def _lidar_slice(lp: LidarPeople, a: int, b: int) -> LidarPeople:
@@ -485,3 +493,31 @@ def test_forget_before_keeps_contests_and_completion():
     assert set(p0) == sc.gt_pairs and ch0 == [(x, b)]
     assert p1 == p0 and ch1 == ch0
     assert np.isfinite(c0).sum() >= 16 and np.array_equal(c0, c1, equal_nan=True)
+
+
+def test_backlog_is_caught_up_a_few_frames_per_call():
+    """The frames that waited for the clock offset (3 s here: ~90 frames) are taken
+    backlog_frames_per_call per call beyond those pushed since the offset was fixed, not
+    all at once (a stall of a live stream), and the matcher then catches up."""
+    sc = make_scene(3, 10.0, 20)
+    sp = dataclasses.replace(PARAMS.streaming, backlog_frames_per_call=4)
+    params = dataclasses.replace(PARAMS, streaming=sp,
+                                 timing=dataclasses.replace(PARAMS.timing, offset_window_s=3.0))
+    s = StreamingPCM(sc.camera.camera_id, sc.camera.intrinsics, "coco17", params)
+    lp, cp = sc.lidar, sc.camera.people
+    t_l, t_c = lp.timestamps_s, cp.timestamps_s
+    ic, sizes = 0, []
+    for il in range(len(t_l)):
+        j = int(np.searchsorted(t_c, t_l[il], side="right"))
+        n = len(s.push_camera(_camera_slice(cp, ic, j))) if j > ic else 0
+        ic = j
+        n += len(s.push_lidar(_lidar_slice(lp, il, il + 1)))
+        if s.offset is not None:
+            sizes.append(n)
+    # per LiDAR frame: two calls, each at most 4 + the ~3 frames pushed since the last
+    # (and the last 2 re-check gaps, which go online together)
+    bound = 2 * (sp.backlog_frames_per_call + 3) + 2 * sp.min_recheck_gap_frames
+    assert max(sizes) <= bound, (max(sizes), bound)
+    processed = sum(sizes)
+    assert processed > 200                                    # the backlog went through
+    assert len(s._pending) <= 2 * sp.min_recheck_gap_frames   # and it caught up
