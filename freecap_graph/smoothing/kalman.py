@@ -17,6 +17,7 @@ about two orders of magnitude less time per frame.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -35,6 +36,15 @@ class KalmanParams:
         gate_sigmas: camera keypoints whose innovation is further than this many sigmas
             (Mahalanobis, prediction covariance included) are rejected as outliers.
         bone_sigma_m: sigma of the bone-length pseudo-measurements.
+        lidar_common_sigma_m: a LiDAR front-end's error is mostly common to the person (a
+            global translation, BENCHMARKS.md): per person, a bias ``c`` (per axis sigma,
+            stationary AR(1) of ``lidar_common_corr_time_s``) shared by all its joints,
+            so that the LiDAR keypoint is joint + c + its own error (the ``sigma_m`` given
+            to ``step`` is then that relative part). Cameras see the joints, not c: without
+            it their correction of the joints they see leaves the others (the pelvis) with
+            the common error, and root-relative error grows. 0: no bias (``sigma_m`` is
+            the whole error).
+        lidar_common_corr_time_s: correlation time of the bias.
     """
 
     sigma_accel_mps2: float | tuple[float, ...] = 8.0
@@ -44,6 +54,8 @@ class KalmanParams:
     max_gap_s: float = 1.0
     gate_sigmas: float = 5.0
     bone_sigma_m: float = 0.02
+    lidar_common_sigma_m: float = 0.0
+    lidar_common_corr_time_s: float = 1.0
 
 
 def _cv_model(dt: float, q) -> tuple[np.ndarray, np.ndarray]:
@@ -111,6 +123,9 @@ class KalmanBank:
         self.slot_of: dict[int, int] = {}
         self.last_seen: dict[int, float] = {}
         self.t_last: float | None = None
+        # the per-person LiDAR bias: mean (S, 3) and covariance (S, 3, 3)
+        self.c = np.zeros((capacity, 3))
+        self.Pc = np.tile(np.eye(3) * params.lidar_common_sigma_m ** 2, (capacity, 1, 1))
 
     def _grow(self) -> None:
         S0, S1 = self.S, self.S * 2
@@ -123,6 +138,9 @@ class KalmanBank:
             f.x_f, f.x_p = pad(f.x_f), pad(f.x_p)
             f.P_f, f.P_p, f.Lam_p = pad(f.P_f), pad(f.P_p), pad(f.Lam_p)
             f.reset, f.alive = pad(f.reset, True), pad(f.alive, False)
+        self.c = pad(self.c)
+        self.Pc = np.concatenate([self.Pc, np.tile(
+            np.eye(3) * self.params.lidar_common_sigma_m ** 2, (S1 - S0, 1, 1))])
         self.S = S1
 
     def _vague(self, n: int, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,14 +206,45 @@ class KalmanBank:
         Lam0 = np.zeros_like(P_p)
         Lam0[act] = np.linalg.inv(P_p[act])
         eta0 = np.einsum("sjab,sjb->sja", Lam0, x_p)
-        Lam_l = np.zeros((S, 24, 6, 6))
-        eta_l = np.zeros((S, 24, 6))
+        # LiDAR keypoints as (S, 24) arrays: z (0 where missing), variance, valid
+        Z = np.zeros((S, 24, 3))
+        var_l = np.ones((S, 24))
+        ok_l = np.zeros((S, 24), bool)
         for tid, (z, sg) in lidar.items():
             sl = self.slot_of[tid]
             ok = np.isfinite(z[:, 0]) & np.isfinite(sg)
-            w = np.where(ok, 1.0 / np.where(ok, sg, 1.0) ** 2, 0.0)
-            Lam_l[sl, :, :3, :3] = np.eye(3) * w[:, None, None]
-            eta_l[sl, :, :3] = np.where(ok[:, None], z, 0.0) * w[:, None]
+            ok_l[sl] = ok
+            Z[sl] = np.where(ok[:, None], z, 0.0)
+            var_l[sl] = np.where(ok, sg, 1.0) ** 2
+        common = p.lidar_common_sigma_m > 0
+        if common:
+            # the bias: AR(1) prediction; a restarted slot starts from its prior
+            sc2 = p.lidar_common_sigma_m ** 2
+            a = math.exp(-(t - self.t_last) / p.lidar_common_corr_time_s) \
+                if self.t_last is not None else 0.0
+            c_p = a * self.c
+            Pc_p = a * a * self.Pc + (1.0 - a * a) * sc2 * np.eye(3)
+            c_p[reset] = 0.0
+            Pc_p[reset] = sc2 * np.eye(3)
+            c_f, Pc_f = c_p, Pc_p
+
+        def lidar_info(c, Pc):
+            """LiDAR information per joint given the bias (its mean, its covariance added
+            to the keypoint's)."""
+            Lam_l = np.zeros((S, 24, 6, 6))
+            eta_l = np.zeros((S, 24, 6))
+            if c is None:
+                w = np.where(ok_l, 1.0 / var_l, 0.0)
+                Lam_l[:, :, :3, :3] = np.eye(3) * w[..., None, None]
+                eta_l[:, :, :3] = Z * w[..., None]
+                return Lam_l, eta_l
+            R = var_l[..., None, None] * np.eye(3) + Pc[:, None]
+            W = np.linalg.inv(R) * ok_l[..., None, None]
+            Lam_l[:, :, :3, :3] = W
+            eta_l[:, :, :3] = np.einsum("sjab,sjb->sja", W, Z - c[:, None])
+            return Lam_l, eta_l
+
+        Lam_l, eta_l = lidar_info(None, None) if not common else (None, None)
         # flatten camera observations: rows (slot, joint, uv, sigma, camera, offset), in
         # order, then gate them all at once against the prediction
         parts = []
@@ -233,8 +282,8 @@ class KalmanBank:
             b_sl, b_j, b_uv, b_sig, b_d, b_T, b_K = (a[g] for a in (b_sl, b_j, b_uv, b_sig, b_d,
                                                                    b_T, b_K))
         for _ in range(n_iter):
-            Lam = Lam0 + Lam_l
-            eta = eta0 + eta_l
+            Lam = Lam0.copy()
+            eta = eta0.copy()
             if rows:
                 Xb = x[b_sl, b_j, :3]
                 uvh, H, zc = projection_jacobians(b_T, b_K, Xb + b_d)
@@ -246,6 +295,23 @@ class KalmanBank:
                 Jtr = np.einsum("nai,na->ni", H, r + np.einsum("naj,nj->na", H, Xb)) * w[:, None]
                 np.add.at(Lam, (b_sl, b_j, slice(0, 3), slice(0, 3)), JtJ)
                 np.add.at(eta, (b_sl, b_j, slice(0, 3)), Jtr)
+            if common:
+                # the bias from every joint's LiDAR keypoint, each joint marginalised: its
+                # prediction and camera evidence say z - c ~ N(m, P_o + R) (exact for the
+                # linearised model), then the joints given the bias
+                c_f, Pc_f = c_p.copy(), Pc_p.copy()
+                P_o = np.linalg.inv(Lam[act])
+                m = np.einsum("sjab,sjb->sja", P_o, eta[act])[..., :3]
+                G = np.linalg.inv(P_o[..., :3, :3] + var_l[act][..., None, None] * np.eye(3))
+                G = G * ok_l[act][..., None, None]
+                info_c = np.linalg.inv(Pc_p[act]) + G.sum(1)
+                eta_c = np.einsum("sab,sb->sa", np.linalg.inv(Pc_p[act]), c_p[act]) + \
+                    np.einsum("sjab,sjb->sa", G, Z[act] - m)
+                Pc_f[act] = np.linalg.inv(info_c)
+                c_f[act] = np.einsum("sab,sb->sa", Pc_f[act], eta_c)
+                Lam_l, eta_l = lidar_info(c_f, Pc_f)
+            Lam += Lam_l
+            eta += eta_l
             P_f = P_p.copy()
             P_f[act] = np.linalg.inv(Lam[act])
             x = x_p.copy()
@@ -257,6 +323,9 @@ class KalmanBank:
         seen[[self.slot_of[t_] for t_ in lidar]] = True
         x = np.where(seen[:, None, None], x, x_p)
         P_f = np.where(seen[:, None, None, None], P_f, P_p)
+        if common:
+            self.c = np.where(seen[:, None], c_f, c_p)
+            self.Pc = np.where(seen[:, None, None], Pc_f, Pc_p)
         self.hist.append(_Frame(k, x, P_f, x_p, P_p, Fm, Lam0, reset, alive, dict(self.slot_of)))
         self.t_last = t
 

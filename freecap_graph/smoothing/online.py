@@ -72,6 +72,11 @@ class OnlineParams:
             matchers in this many forked processes beside the estimator (cameras dealt out
             in turn; at most one per camera), so matching overlaps estimation and uses the
             other core; 0: all in the calling process. Same output either way.
+        lidar_common: the Kalman person stage models the LiDAR error as common to the
+            person (a bias per person, AR(1) with ``lidar_common_corr_time_s``) plus a
+            relative part per joint, split as the offline graph's absolute prior and bone
+            vectors split it (``KalmanParams.lidar_common_sigma_m``); False: independent
+            per joint.
         rate_hz: LiDAR rate (sets the lag in frames).
         replay_speed: a recorded session streamed by ``pipeline.streaming.run_streaming``
             is fed at this multiple of real time (1.0: as a live capture, each LiDAR frame
@@ -88,6 +93,8 @@ class OnlineParams:
     camera_backend: Literal["pnp", "copies"] = "pnp"
     person_backend: Literal["kalman", "isam2"] = "kalman"
     matcher_processes: int = 2
+    lidar_common: bool = True
+    lidar_common_corr_time_s: float = 1.0
     rate_hz: float = 10.0
     replay_speed: float = 0.0
 
@@ -388,9 +395,16 @@ class _KalmanStage:
         # acceleration of density q its variance is (2 / 3) q / dt: convert to the density
         dt = 1.0 / online.rate_hz
         density = params.joint_smoothness.sigma_per_joint() * np.sqrt(1.5 * dt)
+        # the LiDAR error split as the offline graph splits it: relative (the bone
+        # vectors' sigma is that of a difference of two joints) and common to the person
+        lid = params.lidar
+        self.rel_frac = lid.bone_vector_sigma_m / math.sqrt(2.0) / lid.sigma_m \
+            if online.lidar_common and lid.bone_vector_sigma_m > 0 else 1.0
+        common = lid.sigma_m * math.sqrt(1.0 - self.rel_frac ** 2) if self.rel_frac < 1 else 0.0
         kp = KalmanParams(sigma_accel_mps2=tuple(density.tolist()),
                           huber_k=params.reprojection.huber_k, max_gap_s=online.lag_s,
-                          bone_sigma_m=params.bones.sigma_m)
+                          bone_sigma_m=params.bones.sigma_m, lidar_common_sigma_m=common,
+                          lidar_common_corr_time_s=online.lidar_common_corr_time_s)
         self.bank = KalmanBank(kp, max(1, int(round(online.lag_s * online.rate_hz))))
         self.bone_hist: dict[int, deque] = {}
         self.bone_cache: dict[int, np.ndarray] = {}
@@ -403,7 +417,7 @@ class _KalmanStage:
             kp0 = _finite0(lo.kp)
             rng = float(np.linalg.norm(kp0[0, :2]))
             sig = F.lidar_sigma_m(lo.conf, np.full(24, rng), np.full(24, lo.num_points), p)
-            lid_in[tid] = (lo.kp, np.where(np.isfinite(lo.kp[:, 0]), sig, np.inf))
+            lid_in[tid] = (lo.kp, np.where(np.isfinite(lo.kp[:, 0]), sig * self.rel_frac, np.inf))
             lst = []
             for wTc, K, smpl_idx, offset_m, kpc, d in cams.get(tid, []):
                 d0 = _finite0(d)
