@@ -58,6 +58,20 @@ class KalmanParams:
     lidar_common_corr_time_s: float = 1.0
 
 
+def inv3(A: np.ndarray) -> np.ndarray:
+    """Inverse of a stack of 3 x 3 matrices (..., 3, 3), in closed form (the adjugate over
+    the determinant): several times faster than LAPACK on the small blocks of a frame."""
+    a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 0, 2]
+    d, e, f = A[..., 1, 0], A[..., 1, 1], A[..., 1, 2]
+    g, h, i = A[..., 2, 0], A[..., 2, 1], A[..., 2, 2]
+    co = np.empty(A.shape)
+    co[..., 0, 0], co[..., 0, 1], co[..., 0, 2] = e * i - f * h, c * h - b * i, b * f - c * e
+    co[..., 1, 0], co[..., 1, 1], co[..., 1, 2] = f * g - d * i, a * i - c * g, c * d - a * f
+    co[..., 2, 0], co[..., 2, 1], co[..., 2, 2] = d * h - e * g, b * g - a * h, a * e - b * d
+    det = a * co[..., 0, 0] + b * co[..., 1, 0] + c * co[..., 2, 0]
+    return co / det[..., None, None]
+
+
 def _cv_model(dt: float, q) -> tuple[np.ndarray, np.ndarray]:
     """Transition (6, 6) and process noise: (6, 6) for a scalar density ``q``, (J, 6, 6)
     for a (J,) array of them."""
@@ -228,23 +242,16 @@ class KalmanBank:
             Pc_p[reset] = sc2 * np.eye(3)
             c_f, Pc_f = c_p, Pc_p
 
-        def lidar_info(c, Pc):
-            """LiDAR information per joint given the bias (its mean, its covariance added
-            to the keypoint's)."""
+        def lidar_info():
+            """LiDAR information per joint (no bias)."""
             Lam_l = np.zeros((S, 24, 6, 6))
             eta_l = np.zeros((S, 24, 6))
-            if c is None:
-                w = np.where(ok_l, 1.0 / var_l, 0.0)
-                Lam_l[:, :, :3, :3] = np.eye(3) * w[..., None, None]
-                eta_l[:, :, :3] = Z * w[..., None]
-                return Lam_l, eta_l
-            R = var_l[..., None, None] * np.eye(3) + Pc[:, None]
-            W = np.linalg.inv(R) * ok_l[..., None, None]
-            Lam_l[:, :, :3, :3] = W
-            eta_l[:, :, :3] = np.einsum("sjab,sjb->sja", W, Z - c[:, None])
+            w = np.where(ok_l, 1.0 / var_l, 0.0)
+            Lam_l[:, :, :3, :3] = np.eye(3) * w[..., None, None]
+            eta_l[:, :, :3] = Z * w[..., None]
             return Lam_l, eta_l
 
-        Lam_l, eta_l = lidar_info(None, None) if not common else (None, None)
+        Lam_l, eta_l = lidar_info() if not common else (None, None)
         # flatten camera observations: rows (slot, joint, uv, sigma, camera, offset), in
         # order, then gate them all at once against the prediction
         parts = []
@@ -295,27 +302,34 @@ class KalmanBank:
                 Jtr = np.einsum("nai,na->ni", H, r + np.einsum("naj,nj->na", H, Xb)) * w[:, None]
                 np.add.at(Lam, (b_sl, b_j, slice(0, 3), slice(0, 3)), JtJ)
                 np.add.at(eta, (b_sl, b_j, slice(0, 3)), Jtr)
+            P_f = P_p.copy()
+            x = x_p.copy()
             if common:
                 # the bias from every joint's LiDAR keypoint, each joint marginalised: its
                 # prediction and camera evidence say z - c ~ N(m, P_o + R) (exact for the
-                # linearised model), then the joints given the bias
+                # linearised model); then the joints given the bias, as a Kalman update of
+                # the position block (3 x 3 inverses only)
                 c_f, Pc_f = c_p.copy(), Pc_p.copy()
                 P_o = np.linalg.inv(Lam[act])
-                m = np.einsum("sjab,sjb->sja", P_o, eta[act])[..., :3]
-                G = np.linalg.inv(P_o[..., :3, :3] + var_l[act][..., None, None] * np.eye(3))
-                G = G * ok_l[act][..., None, None]
-                info_c = np.linalg.inv(Pc_p[act]) + G.sum(1)
-                eta_c = np.einsum("sab,sb->sa", np.linalg.inv(Pc_p[act]), c_p[act]) + \
-                    np.einsum("sjab,sjb->sa", G, Z[act] - m)
-                Pc_f[act] = np.linalg.inv(info_c)
+                x_o = np.einsum("sjab,sjb->sja", P_o, eta[act])
+                Ppos, okj = P_o[..., :3, :3], ok_l[act][..., None, None]
+                G = inv3(Ppos + var_l[act][..., None, None] * np.eye(3)) * okj
+                Pc_inv = inv3(Pc_p[act])
+                eta_c = np.einsum("sab,sb->sa", Pc_inv, c_p[act]) + \
+                    np.einsum("sjab,sjb->sa", G, Z[act] - x_o[..., :3])
+                Pc_f[act] = inv3(Pc_inv + G.sum(1))
                 c_f[act] = np.einsum("sab,sb->sa", Pc_f[act], eta_c)
-                Lam_l, eta_l = lidar_info(c_f, Pc_f)
-            Lam += Lam_l
-            eta += eta_l
-            P_f = P_p.copy()
-            P_f[act] = np.linalg.inv(Lam[act])
-            x = x_p.copy()
-            x[act] = np.einsum("sjab,sjb->sja", P_f[act], eta[act])
+                # LiDAR keypoint minus the bias, its covariance added to the keypoint's
+                G2 = inv3(Ppos + var_l[act][..., None, None] * np.eye(3) + Pc_f[act][:, None]) * okj
+                Kg = P_o[..., :, :3] @ G2                                   # (s, 24, 6, 3)
+                innov = Z[act] - c_f[act][:, None] - x_o[..., :3]
+                x[act] = x_o + np.einsum("sjab,sjb->sja", Kg, innov)
+                P_f[act] = P_o - Kg @ P_o[..., :3, :]
+            else:
+                Lam += Lam_l
+                eta += eta_l
+                P_f[act] = np.linalg.inv(Lam[act])
+                x[act] = np.einsum("sjab,sjb->sja", P_f[act], eta[act])
         if bone_lengths and bones:
             self._apply_bones(x, P_f, bone_lengths, bones)
         # slots without a LiDAR observation this frame are pure predictions
@@ -346,7 +360,7 @@ class KalmanBank:
         a = np.array([b[0] for b in bones])
         c = np.array([b[1] for b in bones])
         Ppp = P[sl, :, :3, :3]                                     # (n, 24, 3, 3)
-        W = np.linalg.inv(Ppp)
+        W = inv3(Ppp)
         x0 = x[sl, :, :3].copy()
         xv = x0.copy()
         n = len(sl)

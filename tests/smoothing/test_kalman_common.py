@@ -49,3 +49,12 @@ def test_no_bias_when_off():
     z = np.ones((24, 3))
     bank.step(0, 0.0, {1: (z, np.full(24, 0.05))}, {})
     assert np.all(bank.c == 0)
+
+
+def test_inv3_is_the_inverse():
+    from freecap_graph.smoothing.kalman import inv3
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(7, 4, 3, 3))
+    A = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(3)
+    np.testing.assert_allclose(inv3(A) @ A, np.broadcast_to(np.eye(3), A.shape), atol=1e-9)
+    np.testing.assert_allclose(inv3(A), np.linalg.inv(A), rtol=1e-9, atol=1e-12)
