@@ -119,6 +119,7 @@ class _Frame:
     reset: np.ndarray    # (S,) bool: the slot (re)started here: no smoothing across
     alive: np.ndarray    # (S,) bool
     slot_of: dict        # track id -> slot at this frame
+    C: np.ndarray | None = None   # (S, 24, 6, 6) RTS gain into the next frame, once it is in
 
 
 class KalmanBank:
@@ -152,6 +153,8 @@ class KalmanBank:
             f.x_f, f.x_p = pad(f.x_f), pad(f.x_p)
             f.P_f, f.P_p, f.Lam_p = pad(f.P_f), pad(f.P_p), pad(f.Lam_p)
             f.reset, f.alive = pad(f.reset, True), pad(f.alive, False)
+            if f.C is not None:
+                f.C = pad(f.C)
         self.c = pad(self.c)
         self.Pc = np.concatenate([self.Pc, np.tile(
             np.eye(3) * self.params.lidar_common_sigma_m ** 2, (S1 - S0, 1, 1))])
@@ -340,6 +343,11 @@ class KalmanBank:
         if common:
             self.c = np.where(seen[:, None], c_f, c_p)
             self.Pc = np.where(seen[:, None, None], Pc_f, Pc_p)
+        if self.hist:
+            # the RTS gain of the previous frame depends on it and this one only: once
+            last = self.hist[-1]
+            C = last.P_f @ Fm.T @ Lam0
+            last.C = np.where(reset[:, None, None, None], 0.0, C)
         self.hist.append(_Frame(k, x, P_f, x_p, P_p, Fm, Lam0, reset, alive, dict(self.slot_of)))
         self.t_last = t
 
@@ -423,9 +431,7 @@ class KalmanBank:
         outs = [xs]
         for i in range(len(hs) - 2, -1, -1):
             h, nxt = hs[i], hs[i + 1]
-            C = h.P_f[act] @ nxt.F.T @ nxt.Lam_p[act]
-            C = np.where(nxt.reset[act][:, None, None, None], 0.0, C)
-            xs = h.x_f[act] + np.einsum("sjab,sjb->sja", C, xs - nxt.x_p[act])
+            xs = h.x_f[act] + np.einsum("sjab,sjb->sja", h.C[act], xs - nxt.x_p[act])
             outs.append(xs)
         outs = outs[::-1]
         pos = {int(sl): i for i, sl in enumerate(act)}
