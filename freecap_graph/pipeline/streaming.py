@@ -338,19 +338,24 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                     arrive = _arrival(t_wall, t_l, k, speed)
                     _wait_for(arrive)
                 t0 = time.perf_counter()
+                # the person stage whose camera inputs are complete runs while the matchers
+                # work on frame k (same operations, same order as OnlineEstimator.step)
+                collect(est.step_people())
+                t_people = time.perf_counter() - t0
                 obs, match_s = pool.step(k)
                 kk = k - 1
                 if kk >= 0:
                     t1 = time.perf_counter()
-                    o = est.step(FrameInput(kk, float(t_l[kk]), _lidar_frame(lp, kk), tuple(obs)))
-                    collect(o)
+                    est.step_cameras(FrameInput(kk, float(t_l[kk]), _lidar_frame(lp, kk),
+                                                tuple(obs)))
                     now = time.perf_counter()
                     if speed > 0 and k < K:
                         lat[kk] = (now - arrive) * 1e3
                     elif speed > 0:
                         lat[kk] = (now - t0) * 1e3
                     else:
-                        lat[kk] = (match_s + now - t1) * 1e3
+                        # compute on the critical path, nothing overlapped
+                        lat[kk] = (t_people + match_s + now - t1) * 1e3
                     if progress:
                         progress(1)
             ends = pool.end()

@@ -574,7 +574,17 @@ class OnlineEstimator:
         tr.update(frame.k, frame.t_s, cam.coarse_wTc, meas, self.online.camera_reset_s)
 
     def step(self, frame: FrameInput) -> StepOutput:
+        """One LiDAR frame: its camera stage, then the person stage of the frame
+        ``camera_delay_frames`` before it (= ``step_cameras`` then ``step_people``)."""
         t_start = time.perf_counter()
+        self.step_cameras(frame)
+        out = self.step_people()
+        out.k = frame.k
+        out.latency_ms = (time.perf_counter() - t_start) * 1e3
+        return out
+
+    def step_cameras(self, frame: FrameInput) -> None:
+        """The camera stage of ``frame``; its person stage waits in ``pending``."""
         for cam in frame.cameras:
             self._camera_index(cam.camera_id)
             if self.online.camera_backend == "pnp":
@@ -583,7 +593,15 @@ class OnlineEstimator:
                 self.cameras[cam.camera_id].update(frame.k, frame.t_s, cam, frame.lidar,
                                                    self.online.camera_reset_s)
         self.pending.append(frame)
-        out = StepOutput(frame.k, None, {}, None, {}, {}, {}, {}, 0.0)
+
+    def step_people(self) -> StepOutput:
+        """The person stage of the oldest pending frame once ``camera_delay_frames`` newer
+        frames have had their camera stage (else an empty output). A live caller can run
+        it before it has the next frame's camera inputs (``run_streaming`` does, while
+        the matchers work on them): the same operations in the same order as ``step``."""
+        t_start = time.perf_counter()
+        k = self.pending[-1].k if self.pending else -1
+        out = StepOutput(k, None, {}, None, {}, {}, {}, {}, 0.0)
         if len(self.pending) > self.online.camera_delay_frames:
             fd = self.pending.popleft()
             if self.lag_frames is None:
