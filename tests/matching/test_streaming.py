@@ -21,11 +21,12 @@ from freecap_graph.matching.streaming import StreamingPCM
 from tests.matching.synth import make_scene
 
 # a short clock-offset window so that these short streams start producing updates early,
-# and its backlog caught up at once (these streams are a few seconds long; the live pacing
-# of the catch-up has its own test)
+# its backlog caught up at once and re-checks in force after 0.5 s (these streams are a few
+# seconds long; the live pacing of the catch-up has its own test)
 PARAMS = PcmParams(optmatch=OptMatchParams(lambda0=0.0),
                    timing=TimingParams(offset_window_s=1.0),
-                   streaming=StreamingParams(backlog_frames_per_call=1000))
+                   streaming=StreamingParams(backlog_frames_per_call=1000,
+                                             decision_delay_frames=15))
 
 
 def _lidar_slice(lp: LidarPeople, a: int, b: int) -> LidarPeople:
