@@ -126,7 +126,8 @@ def run_online(args) -> int:
         print(f"{c}: RT x{on['realtime_factor']:.2f} (x{on['realtime_factor_with_smpl']:.2f} with SMPL), "
               f"live p50 {on['p50_ms']:.1f} / p99 {on['p99_ms']:.1f} ms (as fast as possible: "
               f"{on['asap_p50_ms']:.1f} / {on['asap_p99_ms']:.1f}), "
-              f"peak {on['peak_rss_mb']:.0f} MB | MPJPE PS lag-end {on['mpjpe_ps_mm']:.1f} / newest "
+              f"peak {on['peak_tree_pss_mb']:.0f} MB over {on['processes']:.0f} processes (PSS; "
+              f"this process's RSS {on['peak_rss_mb']:.0f}) | MPJPE PS lag-end {on['mpjpe_ps_mm']:.1f} / newest "
               f"{on['mpjpe_ps_newest_mm']:.1f} vs offline {off['mpjpe_ps_mm']:.1f} mm | ATE {on['cam_ate_cm']:.1f} "
               f"vs {off['cam_ate_cm']:.1f} cm")
     _write(out, args.json)

@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from freecap_graph.core.memory import TreeMemorySampler, tree_pss_mb
 from freecap_graph.core.types import JointEstimates, Session
 from freecap_graph.evaluation.session_eval import evaluate_camera, evaluate_joints
 from freecap_graph.graph.baselines import fuse_per_frame
@@ -200,10 +201,13 @@ def run_online_benchmark(scene: str, persons: int, cameras: list[int], frames: i
         for C in cameras:
             sub = dataclasses.replace(session, cameras=session.cameras[:C])
             rss0 = peak_rss_mb()
+            pss0 = tree_pss_mb()
             t0 = time.perf_counter()
             fast = dataclasses.replace(params, online=dataclasses.replace(params.online,
                                                                           replay_speed=0.0))
-            on = run_pipeline(sub, "online", fast)
+            # the matchers run in forked children: the tree's PSS counts them, once
+            with TreeMemorySampler() as mem:
+                on = run_pipeline(sub, "online", fast)
             wall = time.perf_counter() - t0
             rss_on = peak_rss_mb()
             # latency as a live capture sees it: frames arrive at their timestamps
@@ -224,6 +228,8 @@ def run_online_benchmark(scene: str, persons: int, cameras: list[int], frames: i
                            "asap_p50_ms": float(np.percentile(lat_fast, 50)),
                            "asap_p99_ms": float(np.percentile(lat_fast, 99)),
                            "peak_rss_mb": rss_on, "rss_before_mb": rss0,
+                           "peak_tree_pss_mb": mem.peak_mb, "tree_pss_before_mb": pss0,
+                           "processes": mem.max_processes,
                            **m_on,
                            "mpjpe_ps_newest_mm": m_new["mpjpe_ps_mm"],
                            "mpjpe_pst_newest_mm": m_new["mpjpe_pst_mm"],

@@ -48,4 +48,6 @@ def test_online_bench_reports_live_and_fast_figures():
     assert on["realtime_factor"] >= on["realtime_factor_with_smpl"] > 0
     assert on["p50_ms"] <= on["p99_ms"] <= on["max_ms"]
     assert on["peak_rss_mb"] >= on["rss_before_mb"]
+    if math.isfinite(on["peak_tree_pss_mb"]):     # (Linux)
+        assert on["peak_tree_pss_mb"] >= on["tree_pss_before_mb"] > 0 and on["processes"] >= 1
     assert math.isfinite(off["mpjpe_ps_mm"])
