@@ -30,9 +30,10 @@ Associations are re-decided (the decision of ``pcm.py``, with per-frame poses ca
 but at most once every ``streaming.min_recheck_gap_frames`` frames. An online re-check
 decides on the last ``streaming.recheck_window_frames`` frames only (with the body-pose
 similarities and OptMatch votes of all frames), so its cost does not grow with the session.
-It runs in a forked child process (a copy-on-write snapshot of the matcher) and takes
-effect ``streaming.decision_delay_frames`` frames after it was due, so a ~0.2 s decision is
-off the per-frame path; the delay is fixed, so the stream's output never depends on how
+It runs in a forked child process (a copy-on-write snapshot of the matcher; the per-frame
+poses it computes come back with its result and join the matcher's cache, as an inline
+decision's would) and takes effect ``streaming.decision_delay_frames`` frames after it was
+due, so a ~0.1 s decision is off the per-frame path; the delay is fixed, so the stream's output never depends on how
 long a decision took (``streaming.wait_for_decisions``; a live capture turns it off, and a
 decision not back in time then takes effect at the first frame after it is). The clock
 offset is estimated the same way (``core/forked.py``). Online poses are solved only for the
