@@ -215,7 +215,9 @@ class _FeedPool:
         self.feeds, self.lp = feeds, lp
         self.order = [f.cid for f in feeds]
         self.pipes, self.procs = [], []
-        n = min(processes, len(feeds)) if can_fork() else 0
+        # (a daemonic process, e.g. a batch worker, may not start processes: its cores are
+        # the batch's; the matchers then run here)
+        n = min(processes, len(feeds)) if can_fork() and not mp.current_process().daemon else 0
         self.groups = [feeds[i::n] for i in range(n)] if n else []
         if n:
             ctx = mp.get_context("fork")

@@ -69,3 +69,23 @@ def test_a_failing_matcher_process_raises_a_clear_error(session, monkeypatch):
 def test_matcher_processes_must_not_be_negative():
     with pytest.raises(ValueError, match="matcher_processes"):
         OnlineParams(matcher_processes=-1)
+
+
+def _stream_in_daemon(session, q):
+    r, _, _ = S.run_streaming(session, online=OnlineParams(matcher_processes=2), pcm_params=PCM)
+    q.put((r.stats["matcher_processes"], r.joints_w))
+
+
+def test_a_daemonic_process_runs_the_matchers_itself(session):
+    """Batch workers are daemonic and may not start processes: the stream still runs,
+    with the matchers in the worker, and gives the same output."""
+    import multiprocessing as mp
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    pr = ctx.Process(target=_stream_in_daemon, args=(session, q), daemon=True)
+    pr.start()
+    n, joints = q.get(timeout=120)
+    pr.join(timeout=30)
+    assert n == 0
+    r0, _, _ = _run(session, 0)
+    np.testing.assert_array_equal(joints, r0.joints_w)
