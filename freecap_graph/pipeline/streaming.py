@@ -91,6 +91,9 @@ class _CameraFeed:
         self.cam, self.lp, self.graph = cam, lp, graph
         self.cid = cam.camera_id
         self.spcm = StreamingPCM(cam.camera_id, cam.intrinsics, cam.people.convention, pp)
+        # OptMatch's body model now, not at the first OptMatch frame mid-stream (a 0.15 s
+        # stall there; loaded once per process and inherited by the matcher processes)
+        self.spcm.core.body_joints()
         self.km = keypoint_model(cam.people.convention)
         self.tindex = {int(x): m for m, x in enumerate(cam.people.track_ids)}
         # a camera frame arrives when it is captured: its own clock may run up to
