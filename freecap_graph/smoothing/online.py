@@ -45,6 +45,16 @@ log = logging.getLogger(__name__)
 _BONES = SMPL24.bones
 
 
+def _nanmedian0(D: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(D, axis=0)`` for a 2-D array (NaN for an all-NaN column), by sorting
+    (NaNs sort last): numpy's goes through masked arrays, ~1 ms on a (50, 23) history."""
+    S = np.sort(D, axis=0)
+    n = np.isfinite(D).sum(0)
+    lo = np.take_along_axis(S, np.maximum((n - 1) // 2, 0)[None], 0)[0]
+    hi = np.take_along_axis(S, np.maximum(n // 2, 0)[None], 0)[0]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
+
+
 def _finite0(x: np.ndarray) -> np.ndarray:
     """``x`` with NaN (and inf) as 0 (``np.nan_to_num`` without its large-value fill, and
     several times faster on the small arrays of one frame)."""
@@ -461,8 +471,12 @@ class _KalmanStage:
                 import warnings
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
-                    med = np.nanmedian(D, 0)
-                    L2 = np.nanmean(D ** 2, 0) - 3 * np.nanvar(D, 0)
+                    med = _nanmedian0(D)
+                    n = np.isfinite(D).sum(0)
+                    mean = np.where(n > 0, np.where(np.isfinite(D), D, 0.0).sum(0) / np.maximum(n, 1), np.nan)
+                    mean2 = np.where(n > 0, np.where(np.isfinite(D), D * D, 0.0).sum(0) / np.maximum(n, 1), np.nan)
+                    # nanmean(D^2) - 3 nanvar(D), nanvar = mean of squares minus squared mean
+                    L2 = mean2 - 3 * (mean2 - mean * mean)
             out[tid] = self.bone_cache[tid] = np.sqrt(np.maximum(L2, (0.5 * med) ** 2))
         for tid in [t for t in self.bone_hist if t not in self.bank.slot_of and t not in lidar]:
             del self.bone_hist[tid]

@@ -58,3 +58,18 @@ def test_inv3_is_the_inverse():
     A = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(3)
     np.testing.assert_allclose(inv3(A) @ A, np.broadcast_to(np.eye(3), A.shape), atol=1e-9)
     np.testing.assert_allclose(inv3(A), np.linalg.inv(A), rtol=1e-9, atol=1e-12)
+
+
+def test_nanmedian_by_sorting_equals_numpy():
+    import warnings
+
+    from freecap_graph.smoothing.online import _nanmedian0
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 7, 50):
+        D = rng.normal(size=(n, 23))
+        D[rng.random(D.shape) < 0.3] = np.nan
+        D[:, 3] = np.nan                                  # an all-NaN column
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ref = np.nanmedian(D, axis=0)
+        np.testing.assert_array_equal(_nanmedian0(D), ref)
