@@ -192,53 +192,67 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _online_row(session: Session, C: int, seed: int, params: PipelineParams) -> dict:
+    """One (session, camera count) row of the online benchmark."""
+    sub = dataclasses.replace(session, cameras=session.cameras[:C])
+    rss0 = peak_rss_mb()
+    pss0 = tree_pss_mb()
+    t0 = time.perf_counter()
+    fast = dataclasses.replace(params, online=dataclasses.replace(params.online,
+                                                                  replay_speed=0.0))
+    # the matchers run in forked children: the tree's PSS counts them, once
+    with TreeMemorySampler() as mem:
+        on = run_pipeline(sub, "online", fast)
+    wall = time.perf_counter() - t0
+    rss_on = peak_rss_mb()
+    # latency as a live capture sees it: frames arrive at their timestamps
+    live = run_pipeline(sub, "online", dataclasses.replace(
+        fast, run_smpl=False, online=dataclasses.replace(fast.online, replay_speed=1.0)))
+    off = run_pipeline(sub, "offline", params)
+    lat, lat_fast = live.latency_ms, on.latency_ms
+    m_on = _joint_metrics(session, on.joints.joints_w, on.joints.track_ids)
+    m_new = _joint_metrics(session, on.joints_newest.joints_w, on.joints.track_ids)
+    return {
+        "seed": seed, "cameras": C,
+        "online": {"realtime_factor": session.duration_s / on.timings_s["stream_s"],
+                   "realtime_factor_with_smpl": session.duration_s / wall,
+                   "p50_ms": float(np.percentile(lat, 50)),
+                   "p95_ms": float(np.percentile(lat, 95)),
+                   "p99_ms": float(np.percentile(lat, 99)),
+                   "max_ms": float(np.max(lat)),
+                   "asap_p50_ms": float(np.percentile(lat_fast, 50)),
+                   "asap_p99_ms": float(np.percentile(lat_fast, 99)),
+                   "peak_rss_mb": rss_on, "rss_before_mb": rss0,
+                   "peak_tree_pss_mb": mem.peak_mb, "tree_pss_before_mb": pss0,
+                   "processes": mem.max_processes,
+                   **m_on,
+                   "mpjpe_ps_newest_mm": m_new["mpjpe_ps_mm"],
+                   "mpjpe_pst_newest_mm": m_new["mpjpe_pst_mm"],
+                   **_cam_metrics(session, on.camera_trajectories),
+                   "late_camera_frames": on.graph_stats.get("late_camera_frames", 0)},
+        "offline": {**_joint_metrics(session, off.joints.joints_w, off.joints.track_ids),
+                    **_cam_metrics(session, off.camera_trajectories),
+                    "seconds": off.timings_s.get("graph_s", float("nan"))},
+    }
+
+
 def run_online_benchmark(scene: str, persons: int, cameras: list[int], frames: int,
                          seeds: list[int], params: PipelineParams = PipelineParams()) -> dict:
-    """Online (streaming PCM + fixed-lag estimator) vs offline smoothing, same sessions."""
+    """Online (streaming PCM + fixed-lag estimator) vs offline smoothing, same sessions.
+    Each (session, camera count) runs in a forked child where it can (so each starts from
+    the same process, not from one holding the memory of the runs before it: the 4-camera
+    stream ran 2.49x instead of 2.72x real time after the 1- and 2-camera runs)."""
+    from freecap_graph.core.forked import Forked, can_fork
+
     rows = []
     for s in seeds:
         session = _simulate(scene, persons, max(cameras), frames, s)
         for C in cameras:
-            sub = dataclasses.replace(session, cameras=session.cameras[:C])
-            rss0 = peak_rss_mb()
-            pss0 = tree_pss_mb()
-            t0 = time.perf_counter()
-            fast = dataclasses.replace(params, online=dataclasses.replace(params.online,
-                                                                          replay_speed=0.0))
-            # the matchers run in forked children: the tree's PSS counts them, once
-            with TreeMemorySampler() as mem:
-                on = run_pipeline(sub, "online", fast)
-            wall = time.perf_counter() - t0
-            rss_on = peak_rss_mb()
-            # latency as a live capture sees it: frames arrive at their timestamps
-            live = run_pipeline(sub, "online", dataclasses.replace(
-                fast, run_smpl=False, online=dataclasses.replace(fast.online, replay_speed=1.0)))
-            off = run_pipeline(sub, "offline", params)
-            lat, lat_fast = live.latency_ms, on.latency_ms
-            m_on = _joint_metrics(session, on.joints.joints_w, on.joints.track_ids)
-            m_new = _joint_metrics(session, on.joints_newest.joints_w, on.joints.track_ids)
-            rows.append({
-                "seed": s, "cameras": C,
-                "online": {"realtime_factor": session.duration_s / on.timings_s["stream_s"],
-                           "realtime_factor_with_smpl": session.duration_s / wall,
-                           "p50_ms": float(np.percentile(lat, 50)),
-                           "p95_ms": float(np.percentile(lat, 95)),
-                           "p99_ms": float(np.percentile(lat, 99)),
-                           "max_ms": float(np.max(lat)),
-                           "asap_p50_ms": float(np.percentile(lat_fast, 50)),
-                           "asap_p99_ms": float(np.percentile(lat_fast, 99)),
-                           "peak_rss_mb": rss_on, "rss_before_mb": rss0,
-                           "peak_tree_pss_mb": mem.peak_mb, "tree_pss_before_mb": pss0,
-                           "processes": mem.max_processes,
-                           **m_on,
-                           "mpjpe_ps_newest_mm": m_new["mpjpe_ps_mm"],
-                           "mpjpe_pst_newest_mm": m_new["mpjpe_pst_mm"],
-                           **_cam_metrics(session, on.camera_trajectories),
-                           "late_camera_frames": on.graph_stats.get("late_camera_frames", 0)},
-                "offline": {**_joint_metrics(session, off.joints.joints_w, off.joints.track_ids),
-                            **_cam_metrics(session, off.camera_trajectories),
-                            "seconds": off.timings_s.get("graph_s", float("nan"))},
-            })
+            if can_fork():
+                rows.append(Forked(lambda C=C: _online_row(session, C, s, params),
+                                   nice=0).result(raise_errors=True))
+            else:
+                rows.append(_online_row(session, C, s, params))
     by_c = {}
     for C in cameras:
         rs = [r for r in rows if r["cameras"] == C]
