@@ -249,7 +249,7 @@ def run_online_benchmark(scene: str, persons: int, cameras: list[int], frames: i
         session = _simulate(scene, persons, max(cameras), frames, s)
         for C in cameras:
             if can_fork():
-                rows.append(Forked(lambda C=C: _online_row(session, C, s, params),
+                rows.append(Forked(lambda C=C, ses=session, s=s: _online_row(ses, C, s, params),
                                    nice=0).result(raise_errors=True))
             else:
                 rows.append(_online_row(session, C, s, params))

@@ -56,8 +56,8 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
-import itertools
 import functools
+import itertools
 import logging
 from dataclasses import dataclass
 from enum import Enum

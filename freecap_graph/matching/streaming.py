@@ -67,6 +67,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from freecap_graph.core.forked import Forked, can_fork
 from freecap_graph.core.skeleton import NUM_BODY_POSE_JOINTS, SMPL24, get_convention
 from freecap_graph.core.types import (
     Association,
@@ -75,7 +76,6 @@ from freecap_graph.core.types import (
     LidarPeople,
 )
 from freecap_graph.matching.alignment import align_camera_frames
-from freecap_graph.core.forked import Forked, can_fork
 from freecap_graph.matching.clock import (
     NO_OFFSET,
     OffsetEstimate,

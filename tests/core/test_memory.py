@@ -39,8 +39,9 @@ def test_a_forked_child_is_in_the_tree_and_its_own_pages_count():
 
 
 def test_without_proc_the_figure_is_nan(monkeypatch):
-    from freecap_graph.core import memory
     from pathlib import Path
+
+    from freecap_graph.core import memory
     monkeypatch.setattr(memory, "_PROC", Path("/nonexistent-proc"))
     assert math.isnan(tree_pss_mb())
     with TreeMemorySampler(period_s=0.01) as m:
