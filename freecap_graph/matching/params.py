@@ -322,7 +322,7 @@ class StreamingParams:
     degrade_m: float = 0.45
     degrade_frames: int = 5
     min_recheck_gap_frames: int = 10
-    recheck_window_frames: int = 150
+    recheck_window_frames: int = 100
     decision_delay_frames: int = 30
     pose_lidar_frames_only: bool = True
     backlog_frames_per_call: int = 6
