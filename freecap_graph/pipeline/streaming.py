@@ -40,7 +40,7 @@ from freecap_graph.smoothing.online import (
     OnlineEstimator,
     OnlineParams,
     OnlineResult,
-    StepOutput,
+    OutputCollector,
 )
 
 
@@ -61,14 +61,17 @@ def _camera_slice(cp: CameraPeople, a: int, b: int) -> CameraPeople:
                         cp.body_pose[:, a:b])
 
 
+def _lidar_seen(lp: LidarPeople, k: int) -> np.ndarray:
+    """(P,) the LiDAR tracks seen at frame ``k`` (a keypoint and some confidence)."""
+    return np.isfinite(lp.keypoints_w[:, k, :, 0]).any(axis=1) & \
+        (lp.keypoint_conf[:, k].max(axis=1) > 0)
+
+
 def _lidar_frame(lp: LidarPeople, k: int) -> dict[int, LidarObs]:
     """The LiDAR people seen at frame ``k``: track id -> LidarObs."""
-    out = {}
-    for p, tid in enumerate(lp.track_ids):
-        kp = lp.keypoints_w[p, k]
-        if np.isfinite(kp[:, 0]).any() and lp.keypoint_conf[p, k].max() > 0:
-            out[int(tid)] = LidarObs(kp, lp.keypoint_conf[p, k], int(lp.num_points[p, k]))
-    return out
+    return {int(lp.track_ids[p]): LidarObs(lp.keypoints_w[p, k], lp.keypoint_conf[p, k],
+                                           int(lp.num_points[p, k]))
+            for p in np.flatnonzero(_lidar_seen(lp, k))}
 
 
 class _CameraFeed:
@@ -169,9 +172,16 @@ class _CameraFeed:
         return self.cid, self.spcm.summary(), self.late, self.changes, self.join_frame
 
 
-def _lidar_ids(lp: LidarPeople, k: int) -> set[int]:
-    seen = np.isfinite(lp.keypoints_w[:, k, :, 0]).any(axis=1) & (lp.keypoint_conf[:, k].max(axis=1) > 0)
-    return {int(t) for t in lp.track_ids[seen]}
+def _feed_step(feeds: list[_CameraFeed], lp: LidarPeople, k: int) -> list[CameraObs | None]:
+    """Deliver LiDAR frame ``k`` to ``feeds`` (k = K: the stream's end, nothing to
+    deliver) and return their observations of frame k-1 (none for k = 0)."""
+    if k < len(lp.timestamps_s):
+        for f in feeds:
+            f.advance(k)
+    if k < 1:
+        return []
+    ids = {int(t) for t in lp.track_ids[_lidar_seen(lp, k - 1)]}
+    return [f.observe(k - 1, ids) for f in feeds]
 
 
 def _arrival(t_wall: float, t_l: np.ndarray, k: int, speed: float) -> float:
@@ -196,12 +206,8 @@ def _feed_process(conn, feeds: list[_CameraFeed], lp: LidarPeople, t_wall: float
             if k < len(t_l) and speed > 0:
                 _wait_for(_arrival(t_wall, t_l, k, speed))
             t0 = time.perf_counter()
-            if k < len(t_l):
-                for f in feeds:
-                    f.advance(k)
+            obs = _feed_step(feeds, lp, k)
             if k >= 1:
-                ids = _lidar_ids(lp, k - 1)
-                obs = [f.observe(k - 1, ids) for f in feeds]
                 conn.send(("obs", k - 1, obs, time.perf_counter() - t0))
         conn.send(("end", [f.end() for f in feeds]))
     except BaseException:                               # noqa: BLE001 - sent to the parent
@@ -248,16 +254,9 @@ class _FeedPool:
         """Deliver LiDAR frame ``k`` (k = K: the stream's end) and return the cameras'
         observations of frame k-1 (in camera order, Nones dropped) and the matcher compute
         time on the critical path (s): the slowest process, or all feeds here."""
-        K = len(self.lp.timestamps_s)
         if not self.pipes:
             t0 = time.perf_counter()
-            if k < K:
-                for f in self.feeds:
-                    f.advance(k)
-            obs = []
-            if k >= 1:
-                ids = _lidar_ids(self.lp, k - 1)
-                obs = [f.observe(k - 1, ids) for f in self.feeds]
+            obs = _feed_step(self.feeds, self.lp, k)
             return [o for o in obs if o is not None], time.perf_counter() - t0
         if k == 0:
             return [], 0.0
@@ -302,33 +301,12 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
     frame k plus the estimator's for frame k-1."""
     lp = session.lidar_people
     t_l = lp.timestamps_s
-    K, P = len(t_l), len(lp.track_ids)
+    K = len(t_l)
     cids = tuple(c.camera_id for c in session.cameras)
     stats = StreamStats()
-    pidx = {int(t): p for p, t in enumerate(lp.track_ids)}
-    lag = np.full((P, K, 24, 3), np.nan)
-    new = np.full((P, K, 24, 3), np.nan)
-    cam_lag = [np.tile(np.eye(4), (K, 1, 1)) for _ in cids]
-    cam_new = [np.tile(np.eye(4), (K, 1, 1)) for _ in cids]
-    cam_valid = [np.zeros(K, bool) for _ in cids]
+    out = OutputCollector(K, lp.track_ids, cids)
     lat = np.zeros(K)
-    ci = {cid: i for i, cid in enumerate(cids)}
     online = dataclasses.replace(online, rate_hz=session.lidar_rate_hz)
-
-    def collect(o: StepOutput):
-        if o.newest_k is not None:
-            for tid, e in o.newest.items():
-                new[pidx[tid], o.newest_k] = e
-            for cid, T in o.cameras_newest.items():
-                cam_new[ci[cid]][o.newest_k] = T
-                cam_lag[ci[cid]][o.newest_k] = T
-            for cid, v in o.camera_valid.items():
-                cam_valid[ci[cid]][o.newest_k] = v
-        if o.lagged_k is not None and o.lagged_k >= 0:
-            for tid, e in o.lagged.items():
-                lag[pidx[tid], o.lagged_k] = e
-            for cid, T in o.cameras_lagged.items():
-                cam_lag[ci[cid]][o.lagged_k] = T
 
     speed = online.replay_speed
     feeds = [_CameraFeed(c, lp, graph, pcm_params) for c in session.cameras]
@@ -345,7 +323,7 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                 t0 = time.perf_counter()
                 # the person stage whose camera inputs are complete runs while the matchers
                 # work on frame k (same operations, same order as OnlineEstimator.step)
-                collect(est.step_people())
+                out.collect(est.step_people())
                 t_people = time.perf_counter() - t0
                 obs, match_s = pool.step(k)
                 kk = k - 1
@@ -364,22 +342,9 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                     if progress:
                         progress(1)
             ends = pool.end()
-            outs, flushed = est.finish()
-            for o in outs:
-                collect(o)
-            for tid, byk in flushed.items():
-                for kk, e in byk.items():
-                    if np.isnan(lag[pidx[tid], kk, 0, 0]):
-                        lag[pidx[tid], kk] = e
-            for cid, tr in est.cameras.items():
-                for kk in range(K):
-                    T = tr.pose(kk)
-                    if T is not None:
-                        cam_lag[ci[cid]][kk] = T
+            out.finish(est, keep_lagged_cameras=False)
     finally:
         pool.close()
-    miss = np.isnan(lag[..., 0, 0]) & ~np.isnan(new[..., 0, 0])
-    lag[miss] = new[miss]
     # where each camera's matcher stands at the end of the stream: no hindsight decision
     # over all frames (StreamingPCM.finish: 11.6 s for 4 cameras on a 60 s stream)
     finals = {}
@@ -390,8 +355,8 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
             stats.association_changes[cid] = changes
         if join is not None:
             stats.camera_join_frame[cid] = join
-    wall = time.perf_counter() - t_wall
-    res = OnlineResult(t_l, lp.track_ids, lag, new, cids, tuple(cam_lag), tuple(cam_new),
-                       tuple(cam_valid), lat, {"wall_s": wall, "late_camera_frames": stats.late_camera_frames,
-                                               "matcher_processes": len(pool.groups)})
+    res = out.result(t_l, lp.track_ids, cids, lat,
+                     {"wall_s": time.perf_counter() - t_wall,
+                      "late_camera_frames": stats.late_camera_frames,
+                      "matcher_processes": len(pool.groups)})
     return res, {c: finals[c] for c in cids if c in finals}, stats

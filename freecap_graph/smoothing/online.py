@@ -750,61 +750,86 @@ class OnlineResult:
     stats: dict = field(default_factory=dict)
 
 
+class OutputCollector:
+    """Gathers an ``OnlineEstimator``'s ``StepOutput``s into offline-shaped arrays (the
+    ``OnlineResult`` fields), for ``run_online`` and ``pipeline.streaming.run_streaming``.
+
+    Args:
+        K: LiDAR frames; track_ids: (P,) LiDAR tracks; camera_ids: the cameras.
+    """
+
+    def __init__(self, K: int, track_ids: np.ndarray, camera_ids: tuple[str, ...]):
+        P = len(track_ids)
+        self.K = K
+        self.pidx = {int(t): p for p, t in enumerate(track_ids)}
+        self.cidx = {c: i for i, c in enumerate(camera_ids)}
+        self.lag = np.full((P, K, 24, 3), np.nan)
+        self.new = np.full((P, K, 24, 3), np.nan)
+        self.cam_lag = [np.tile(np.eye(4), (K, 1, 1)) for _ in camera_ids]
+        self.cam_new = [np.tile(np.eye(4), (K, 1, 1)) for _ in camera_ids]
+        self.cam_valid = [np.zeros(K, bool) for _ in camera_ids]
+        self.cam_has_lag = [np.zeros(K, bool) for _ in camera_ids]
+
+    def collect(self, o: StepOutput) -> None:
+        if o.newest_k is not None:
+            for tid, e in o.newest.items():
+                self.new[self.pidx[tid], o.newest_k] = e
+            for cid, T in o.cameras_newest.items():
+                self.cam_new[self.cidx[cid]][o.newest_k] = T
+                self.cam_lag[self.cidx[cid]][o.newest_k] = T  # until a smoothed one arrives
+            for cid, v in o.camera_valid.items():
+                self.cam_valid[self.cidx[cid]][o.newest_k] = v
+        if o.lagged_k is not None and o.lagged_k >= 0:
+            for tid, e in o.lagged.items():
+                self.lag[self.pidx[tid], o.lagged_k] = e
+            for cid, T in o.cameras_lagged.items():
+                self.cam_lag[self.cidx[cid]][o.lagged_k] = T
+                self.cam_has_lag[self.cidx[cid]][o.lagged_k] = True
+
+    def finish(self, est: OnlineEstimator, keep_lagged_cameras: bool) -> None:
+        """Run ``est.finish`` and take what it gives: the delayed frames, the states still in
+        a window (where no lag-end estimate arrived), and the camera poses still in the
+        smoothers (``keep_lagged_cameras``: only where no lag-end pose arrived); then the
+        newest estimate where a lag-end one is missing."""
+        outs, flushed = est.finish()
+        for o in outs:
+            self.collect(o)
+        for tid, byk in flushed.items():
+            for k, e in byk.items():
+                if np.isnan(self.lag[self.pidx[tid], k, 0, 0]):
+                    self.lag[self.pidx[tid], k] = e
+        for cid, tr in est.cameras.items():
+            c = self.cidx[cid]
+            for k in range(self.K):
+                if not (keep_lagged_cameras and self.cam_has_lag[c][k]):
+                    T = tr.pose(k)
+                    if T is not None:
+                        self.cam_lag[c][k] = T
+        miss = np.isnan(self.lag[..., 0, 0]) & ~np.isnan(self.new[..., 0, 0])
+        self.lag[miss] = self.new[miss]
+
+    def result(self, timestamps_s: np.ndarray, track_ids: np.ndarray,
+               camera_ids: tuple[str, ...], latency_ms: np.ndarray, stats: dict) -> OnlineResult:
+        return OnlineResult(timestamps_s, track_ids, self.lag, self.new, tuple(camera_ids),
+                            tuple(self.cam_lag), tuple(self.cam_new), tuple(self.cam_valid),
+                            latency_ms, stats)
+
+
 def run_online(frames: list[FrameInput], timestamps_s: np.ndarray, track_ids: np.ndarray,
                camera_ids: tuple[str, ...], params: GraphParams = GraphParams(),
                online: OnlineParams = OnlineParams(), progress=None) -> OnlineResult:
     """Stream ``frames`` through an ``OnlineEstimator`` and collect the outputs."""
-    K, P = len(timestamps_s), len(track_ids)
-    pidx = {int(t): p for p, t in enumerate(track_ids)}
-    cidx = {c: i for i, c in enumerate(camera_ids)}
-    lag = np.full((P, K, 24, 3), np.nan)
-    new = np.full((P, K, 24, 3), np.nan)
-    cam_lag = [np.tile(np.eye(4), (K, 1, 1)) for _ in camera_ids]
-    cam_new = [np.tile(np.eye(4), (K, 1, 1)) for _ in camera_ids]
-    cam_valid = [np.zeros(K, bool) for _ in camera_ids]
-    cam_has_lag = [np.zeros(K, bool) for _ in camera_ids]
+    K = len(timestamps_s)
+    out = OutputCollector(K, track_ids, camera_ids)
     lat = np.zeros(K)
-
-    def collect(o: StepOutput):
-        if o.newest_k is not None:
-            for tid, e in o.newest.items():
-                new[pidx[tid], o.newest_k] = e
-            for cid, T in o.cameras_newest.items():
-                cam_new[cidx[cid]][o.newest_k] = T
-                cam_lag[cidx[cid]][o.newest_k] = T  # until a smoothed one arrives
-            for cid, v in o.camera_valid.items():
-                cam_valid[cidx[cid]][o.newest_k] = v
-        if o.lagged_k is not None and o.lagged_k >= 0:
-            for tid, e in o.lagged.items():
-                lag[pidx[tid], o.lagged_k] = e
-            for cid, T in o.cameras_lagged.items():
-                cam_lag[cidx[cid]][o.lagged_k] = T
-                cam_has_lag[cidx[cid]][o.lagged_k] = True
-
     t0 = time.perf_counter()
     with OnlineEstimator(params, online) as est:
         for f in frames:
             o = est.step(f)
             lat[f.k] = o.latency_ms
-            collect(o)
+            out.collect(o)
             if progress is not None:
                 progress(1)
-        outs, flushed = est.finish()
-        for o in outs:
-            collect(o)
-        for tid, byk in flushed.items():
-            for k, e in byk.items():
-                if np.isnan(lag[pidx[tid], k, 0, 0]):
-                    lag[pidx[tid], k] = e
-        for cid, tr in est.cameras.items():
-            for k in range(K):
-                if not cam_has_lag[cidx[cid]][k]:
-                    T = tr.pose(k)
-                    if T is not None:
-                        cam_lag[cidx[cid]][k] = T
-    # frames whose lag-end estimate is missing (e.g. never reached it): use the newest
-    miss = np.isnan(lag[..., 0, 0]) & ~np.isnan(new[..., 0, 0])
-    lag[miss] = new[miss]
-    wall = time.perf_counter() - t0
-    return OnlineResult(timestamps_s, track_ids, lag, new, tuple(camera_ids), tuple(cam_lag),
-                        tuple(cam_new), tuple(cam_valid), lat, {"wall_s": wall})
+        out.finish(est, keep_lagged_cameras=True)
+    return out.result(timestamps_s, track_ids, camera_ids, lat,
+                      {"wall_s": time.perf_counter() - t0})
