@@ -245,16 +245,13 @@ class KalmanBank:
             Pc_p[reset] = sc2 * np.eye(3)
             c_f, Pc_f = c_p, Pc_p
 
-        def lidar_info():
-            """LiDAR information per joint (no bias)."""
+        if not common:
+            # LiDAR information per joint, the same at every iteration
+            w = np.where(ok_l, 1.0 / var_l, 0.0)
             Lam_l = np.zeros((S, 24, 6, 6))
             eta_l = np.zeros((S, 24, 6))
-            w = np.where(ok_l, 1.0 / var_l, 0.0)
             Lam_l[:, :, :3, :3] = np.eye(3) * w[..., None, None]
             eta_l[:, :, :3] = Z * w[..., None]
-            return Lam_l, eta_l
-
-        Lam_l, eta_l = lidar_info() if not common else (None, None)
         # flatten camera observations: rows (slot, joint, uv, sigma, camera, offset), in
         # order, then gate them all at once against the prediction
         parts = []
