@@ -10,6 +10,8 @@ online:
   person_backend: kalman     # kalman | isam2
   workers: 2                 # processes for the isam2 person backend
   matcher_processes: 2       # forked processes for the cameras' streaming matchers (0: none)
+  lidar_common: true         # Kalman stage: a per-person LiDAR bias (error common to the person)
+  lidar_common_corr_time_s: 1.0
 smpl: ../smpl/default.yaml
 run_smpl: true               # fit SMPL (theta, beta, trans) to each person's refined joints
 chunking:                    # offline: longer sessions are solved as overlapping chunks

@@ -408,7 +408,7 @@ class _KalmanStage:
         # the LiDAR error split as the offline graph splits it: relative (the bone
         # vectors' sigma is that of a difference of two joints) and common to the person
         lid = params.lidar
-        self.rel_frac = lid.bone_vector_sigma_m / math.sqrt(2.0) / lid.sigma_m \
+        self.rel_frac = min(1.0, lid.bone_vector_sigma_m / math.sqrt(2.0) / lid.sigma_m) \
             if online.lidar_common and lid.bone_vector_sigma_m > 0 else 1.0
         common = lid.sigma_m * math.sqrt(1.0 - self.rel_frac ** 2) if self.rel_frac < 1 else 0.0
         kp = KalmanParams(sigma_accel_mps2=tuple(density.tolist()),
