@@ -59,7 +59,8 @@ streaming:
   degrade_frames: 5
   min_recheck_gap_frames: 10   # at most one online re-check per 10 frames
   recheck_window_frames: 100   # an online re-check decides on the last 3.3 s (BENCHMARKS.md: same associations as 10 s)
-  decision_delay_frames: 30    # re-checks run in a forked process, applied 1 s later (0: inline; BENCHMARKS.md)
+  decision_delay_frames: 30    # re-checks run in the background, applied 1 s later (0: inline; BENCHMARKS.md)
+  recheck_in: thread           # background re-checks: a thread on a snapshot (no fork cost) or a forked process
   backlog_frames_per_call: 6   # frames from before the clock offset was known: caught up 6 per call
   wait_for_decisions: true     # false: never wait for a late re-check (live capture; not reproducible)
   pose_lidar_frames_only: true # online poses only at the camera frames nearest a LiDAR frame

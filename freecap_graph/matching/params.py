@@ -291,11 +291,17 @@ class StreamingParams:
             an associated camera track in view without its LiDAR track that long).
         min_recheck_gap_frames: at most one re-check per this many frames.
         recheck_window_frames: an online re-check decides on this many recent frames.
-        decision_delay_frames: an online re-check runs in a forked child process while the
-            matcher goes on with the associations in force; its result takes effect this
-            many frames after it was due (deterministic: it never depends on how long the
-            decision took, the matcher waits if it is not back). 0: decide in the calling
-            process and apply at once (also where ``os.fork`` is not available).
+        decision_delay_frames: an online re-check runs in the background (``recheck_in``)
+            while the matcher goes on with the associations in force; its result takes
+            effect this many frames after it was due (deterministic: it never depends on
+            how long the decision took, the matcher waits if it is not back). 0: decide at
+            once, in the caller (also with ``recheck_in: process`` where ``os.fork`` is not
+            available).
+        recheck_in: where a background re-check (and the clock-offset estimate) runs:
+            ``thread``, a thread of the matcher's process on a snapshot of its state
+            (``PcmCore.snapshot``), or ``process``, a forked child. The results are the
+            same; a thread costs no fork (~35 ms per re-check from a process holding a
+            session, BENCHMARKS.md), a child runs beside the matcher on another core.
         wait_for_decisions: a re-check not back after ``decision_delay_frames`` frames is
             waited for (True: deterministic output); False: it takes effect at the first
             frame after it is back, so the per-frame path never waits (live capture).
@@ -324,6 +330,7 @@ class StreamingParams:
     min_recheck_gap_frames: int = 10
     recheck_window_frames: int = 100
     decision_delay_frames: int = 30
+    recheck_in: str = "thread"
     pose_lidar_frames_only: bool = True
     backlog_frames_per_call: int = 6
     wait_for_decisions: bool = True
@@ -336,6 +343,9 @@ class StreamingParams:
         if self.decision_delay_frames < 0:
             raise ValueError("decision_delay_frames: must be >= 0, got "
                              f"{self.decision_delay_frames}")
+        if self.recheck_in not in ("thread", "process"):
+            raise ValueError("recheck_in: must be 'thread' or 'process', got "
+                             f"{self.recheck_in!r}")
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ per-frame RMS of the trajectory is reported in pixels.
 from __future__ import annotations
 
 import bisect
+import copy
 import dataclasses
 import functools
 import itertools
@@ -291,6 +292,12 @@ class _Grid:
         out[ok] = a[r[ok], c[ok]]
         return out
 
+    def copy(self) -> _Grid:
+        g = _Grid(())
+        g._l, g._c = dict(self._l), dict(self._c)
+        g._a = {n: a.copy() for n, a in self._a.items()}
+        return g
+
     def get(self, name: str, lids, cids) -> np.ndarray:
         """(len(lids), len(cids)) values, 0 for ids never added."""
         a = self._a[name]
@@ -339,6 +346,12 @@ class _Presence:
         for k in range(Fn):
             self._per_frame.append(ids[present[:, k]])
         self.num_frames += Fn
+
+    def copy(self) -> _Presence:
+        p = _Presence()
+        p.rows, p._a, p._per_frame = dict(self.rows), self._a.copy(), list(self._per_frame)
+        p.first_frame, p.num_frames = self.first_frame, self.num_frames
+        return p
 
     def ids_at(self, f: int) -> np.ndarray:
         """Sorted ids present in frame ``f`` (global index, not forgotten)."""
@@ -534,6 +547,24 @@ class PcmCore:
         self.lidar_presence.forget_before(f)
         self.camera_presence.forget_before(f)
         self.first_frame = f
+
+    def snapshot(self) -> PcmCore:
+        """A copy of the state now that later :meth:`ingest`, :meth:`run_optmatch`,
+        :meth:`forget_before` and cache updates of this core do not change, for a decision
+        in a background thread (``decide`` on it gives what it gives here now). The
+        aligned frames are shared (they are never modified, only replaced); the containers
+        that change in place are copied: the per-pair sums and presence (a few KB), the
+        lists of frames and the memo caches (references only)."""
+        s = copy.copy(self)
+        s._chunks, s._starts, s._times = list(self._chunks), list(self._starts), \
+            list(self._times)
+        s.grid = self.grid.copy()
+        s.matches = dict(self.matches)
+        s._pose_cache = dict(self._pose_cache)
+        s._mirror = dict(self._mirror)
+        s.lidar_presence = self.lidar_presence.copy()
+        s.camera_presence = self.camera_presence.copy()
+        return s
 
     def _fold_mirror(self, freed: list[CameraFrames]) -> None:
         """Add the mirrored body-pose similarity sums of the ``freed`` frames, every pair of

@@ -30,13 +30,15 @@ Associations are re-decided (the decision of ``pcm.py``, with per-frame poses ca
 but at most once every ``streaming.min_recheck_gap_frames`` frames. An online re-check
 decides on the last ``streaming.recheck_window_frames`` frames only (with the body-pose
 similarities and OptMatch votes of all frames), so its cost does not grow with the session.
-It runs in a forked child process (a copy-on-write snapshot of the matcher; the per-frame
-poses it computes come back with its result and join the matcher's cache, as an inline
-decision's would) and takes effect ``streaming.decision_delay_frames`` frames after it was
-due, so a ~0.1 s decision is off the per-frame path; the delay is fixed, so the stream's output never depends on how
-long a decision took (``streaming.wait_for_decisions``; a live capture turns it off, and a
-decision not back in time then takes effect at the first frame after it is). The clock
-offset is estimated the same way (``core/forked.py``). Online poses are solved only for the
+It runs in the background (``streaming.recheck_in``): in a thread, on a snapshot of the
+matcher's state (``PcmCore.snapshot``; ``core/background.py``), or in a forked child (a
+copy-on-write snapshot; ``core/forked.py``). The per-frame poses it computes come back
+with its result and join the matcher's cache, as an inline decision's would. It takes
+effect ``streaming.decision_delay_frames`` frames after it was due, so a ~0.1 s decision is
+off the per-frame path; the delay is fixed, so the stream's output never depends on how
+long a decision took, nor on where it ran (``streaming.wait_for_decisions``; a live
+capture turns it off, and a decision not back in time then takes effect at the first
+frame after it is). The clock offset is estimated the same way. Online poses are solved only for the
 camera frames nearest to a LiDAR frame (``streaming.pose_lidar_frames_only``): those are
 what a LiDAR-rate consumer uses.
 
@@ -67,6 +69,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from freecap_graph.core.background import Background
 from freecap_graph.core.forked import Forked, can_fork
 from freecap_graph.core.skeleton import NUM_BODY_POSE_JOINTS, SMPL24, get_convention
 from freecap_graph.core.types import (
@@ -208,8 +211,8 @@ class StreamingPCM:
         self._bad: dict[tuple[int, int], int] = {}
         self._finished = False
         self._offset: OffsetEstimate | None = None
-        self._pending_decision: Forked | None = None
-        self._pending_offset: Forked | None = None
+        self._pending_decision: Forked | Background | None = None
+        self._pending_offset: Forked | Background | None = None
         self._pushed = 0          # camera frames pushed since the last processing
 
     # -- input ---------------------------------------------------------------------------
@@ -313,14 +316,14 @@ class StreamingPCM:
         job = self._pending_offset
         if job is None:
             estimate, n = self._offset_estimator(end)
-            if final or not self._can_fork():
+            if final or not self._can_defer():
                 self._set_offset(estimate())
                 return True
             # like a re-check: in a child, in force decision_delay_frames camera periods
             # later on the LiDAR clock (the camera frames wait in the queue meanwhile)
             period = (self._pending[n - 1][0] - self._pending[0][0]) / max(1, n - 1)
-            self._pending_offset = Forked(estimate,
-                                          t_l[-1] + sp.decision_delay_frames * period - 1e-9)
+            self._pending_offset = self._background(
+                estimate, t_l[-1] + sp.decision_delay_frames * period - 1e-9, nice=10)
             return False
         if not final and (t_l[-1] < job.apply_at or not (sp.wait_for_decisions or job.done())):
             return False
@@ -459,8 +462,16 @@ class StreamingPCM:
         return CameraPeople(np.array([r[0] for r in ready], np.float64), ids.astype(np.int64),
                             kp, self.convention, bp)
 
-    def _can_fork(self) -> bool:
-        return self.params.streaming.decision_delay_frames > 0 and can_fork()
+    def _can_defer(self) -> bool:
+        sp = self.params.streaming
+        return sp.decision_delay_frames > 0 and (sp.recheck_in == "thread" or can_fork())
+
+    def _background(self, fn, apply_at: float, cset: set[int] | None = None, nice: int = 0):
+        """``fn`` (whose inputs must not change meanwhile) in a thread or a forked child
+        (``streaming.recheck_in``; ``nice``: the child's)."""
+        if self.params.streaming.recheck_in == "thread":
+            return Background(fn, apply_at, cset)
+        return Forked(fn, apply_at, cset, nice=nice)
 
     def _apply(self, assoc: tuple[Association, ...] | None, f: int, cset: set[int]) -> None:
         """Put a decision's associations in force (``cset``: camera tracks in view when it
@@ -482,14 +493,21 @@ class StreamingPCM:
         self._tried_unmatched |= {c for c in cset - {c for _, c in new_pairs}
                                   if self._cam_frames.get(c, 0) >= sp.recheck_unmatched_frames}
 
-    def _decide_in_child(self, window: range):
-        """A re-check in a forked child: its associations, and the per-frame poses it
-        computed for the matcher's cache (poses are memoised by frame and pair set, and
-        consecutive windows overlap: without them every forked re-check re-posed its whole
-        window, 2.4x the CPU of re-checks taken in the process)."""
-        mark = self.core.pose_cache_mark()
-        assoc = self.core.associations(self.core.decide(window))
-        return assoc, self.core.pose_cache_since(mark)
+    def _recheck_job(self, window: range):
+        """A background re-check on ``window``, as a function of no arguments returning its
+        associations and the per-frame poses it computed, for the matcher's cache (poses
+        are memoised by frame and pair set, and consecutive windows overlap: without them
+        every forked re-check re-posed its whole window, 2.4x the CPU of re-checks taken in
+        the process). It decides on a snapshot of the core taken now: a thread's own (the
+        matcher goes on changing the core), a forked child's by the fork."""
+        core = self.core.snapshot() if self.params.streaming.recheck_in == "thread" \
+            else self.core
+
+        def job():
+            mark = core.pose_cache_mark()
+            assoc = core.associations(core.decide(window))
+            return assoc, core.pose_cache_since(mark)
+        return job
 
     def _decided(self, reply) -> tuple[Association, ...] | None:
         """A child's reply (None if it failed): merge its poses, return its associations."""
@@ -578,10 +596,9 @@ class StreamingPCM:
             self.decisions[why] = self.decisions.get(why, 0) + 1
             self._due, self._due_reason = False, ""
             self._since_check = 0
-            if self._can_fork():
-                self._pending_decision = Forked(
-                    lambda: self._decide_in_child(window), f + sp.decision_delay_frames,
-                    set(cset), nice=0)
+            if self._can_defer():
+                self._pending_decision = self._background(
+                    self._recheck_job(window), f + sp.decision_delay_frames, set(cset))
             else:
                 self._apply(core.associations(core.decide(window)), f, cset)
                 applied = True

@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from freecap_graph.core.forked import can_fork
 from freecap_graph.core.types import CameraPeople, LidarPeople
 from freecap_graph.matching.alignment import align_camera_frames
 from freecap_graph.matching.params import (
@@ -27,6 +28,16 @@ PARAMS = PcmParams(optmatch=OptMatchParams(lambda0=0.0),
                    timing=TimingParams(offset_window_s=1.0),
                    streaming=StreamingParams(backlog_frames_per_call=1000,
                                              decision_delay_frames=15))
+
+
+# where a background re-check runs (a forked child needs os.fork)
+WHERE = ["thread", pytest.param("process", marks=pytest.mark.skipif(not can_fork(),
+                                                                      reason="needs os.fork"))]
+
+
+def _streaming(params, **changes):
+    return dataclasses.replace(params, streaming=dataclasses.replace(params.streaming,
+                                                                     **changes))
 
 
 def _lidar_slice(lp: LidarPeople, a: int, b: int) -> LidarPeople:
@@ -166,13 +177,15 @@ def test_summary_ends_a_stream_where_it_stands_without_a_new_decision():
     assert s.finish().pairs() == {(a.lidar_track, a.camera_track) for a in summ.associations}
 
 
-def test_forked_clock_offset_equals_inline():
-    """The clock offset estimated in a child process is the one estimated inline."""
+@pytest.mark.parametrize("where", WHERE)
+def test_background_clock_offset_equals_inline(where):
+    """The clock offset estimated in the background (a thread or a child process) is the
+    one estimated inline."""
     sc = make_scene(3, 4.0, 22, clock_offset_s=-0.15, max_speed_mps=1.5)
     inline = dataclasses.replace(PARAMS, streaming=dataclasses.replace(
         PARAMS.streaming, decision_delay_frames=0))
     s0, _ = _stream(sc, inline, 3)
-    s1, ups = _stream(sc, PARAMS, 3)
+    s1, ups = _stream(sc, _streaming(PARAMS, recheck_in=where), 3)
     assert s1.offset == s0.offset and abs(abs(s1.offset.offset_s) - 0.15) < 0.05
     assert any(u.valid for u in ups)              # it took effect before the stream ended
     s0.close()
@@ -193,9 +206,11 @@ def _first_recheck(params, scene, seed):
     return next(u for u in updates if u.rechecked), updates
 
 
-def test_forked_recheck_takes_effect_after_fixed_delay():
-    """A re-check run in a child process gives what an inline one gives, exactly
-    ``decision_delay_frames`` frames later, and the stream is deterministic."""
+@pytest.mark.parametrize("where", WHERE)
+def test_background_recheck_takes_effect_after_fixed_delay(where):
+    """A re-check run in the background (a thread or a child process) gives what an
+    inline one gives, exactly ``decision_delay_frames`` frames later, and the stream is
+    deterministic."""
     sc = _split_track(make_scene(3, 6.0, 21), 0, at=90, new_id=99)
     # (no clock-offset estimate: it too would run in a child, and shift the stream)
     base = dataclasses.replace(PARAMS, timing=dataclasses.replace(PARAMS.timing,
@@ -203,7 +218,7 @@ def test_forked_recheck_takes_effect_after_fixed_delay():
     inline = dataclasses.replace(base, streaming=dataclasses.replace(
         base.streaming, decision_delay_frames=0, min_recheck_gap_frames=40))
     forked = dataclasses.replace(base, streaming=dataclasses.replace(
-        base.streaming, decision_delay_frames=4, min_recheck_gap_frames=40))
+        base.streaming, decision_delay_frames=4, min_recheck_gap_frames=40, recheck_in=where))
     u0, _ = _first_recheck(inline, sc, 2)
     u1, ups1 = _first_recheck(forked, sc, 2)
     assert u1.frame_index == u0.frame_index + 4
@@ -226,15 +241,17 @@ def test_streaming_rejects_out_of_order_input():
         s.push_camera(_camera_slice(sc.camera.people, 3, 6))
 
 
-def test_forked_recheck_hands_its_poses_to_the_matcher_cache():
-    """A re-check in a child computes per-frame poses for its window; they come back with
-    its result and join the parent's cache (else every forked re-check re-poses its whole
-    window), and they are the poses the parent would compute itself."""
+@pytest.mark.parametrize("where", WHERE)
+def test_background_recheck_hands_its_poses_to_the_matcher_cache(where):
+    """A background re-check computes per-frame poses for its window on its snapshot;
+    they come back with its result and join the matcher's cache (else every background
+    re-check re-poses its whole window), and they are the poses the matcher would compute
+    itself."""
     sc = _split_track(make_scene(3, 6.0, 21), 0, at=90, new_id=99)
     base = dataclasses.replace(PARAMS, timing=dataclasses.replace(PARAMS.timing,
                                                                   estimate_offset=False))
     forked = dataclasses.replace(base, streaming=dataclasses.replace(
-        base.streaming, decision_delay_frames=4, min_recheck_gap_frames=40))
+        base.streaming, decision_delay_frames=4, min_recheck_gap_frames=40, recheck_in=where))
     s, _ = _stream(sc, forked, 2)
     s.close()
     core = s.core
@@ -271,11 +288,6 @@ def test_pose_cache_marks_and_merge():
 
 # --- bounded memory (streaming.retain_all_frames off) -------------------------------------
 
-def _streaming(params, **changes):
-    return dataclasses.replace(params, streaming=dataclasses.replace(params.streaming,
-                                                                     **changes))
-
-
 # a short re-check window (and frequent re-checks) so that a 10-12 s stream is many windows
 SHORT = _streaming(PARAMS, recheck_window_frames=40, recheck_every_frames=30,
                    recheck_unmatched_frames=15)
@@ -286,15 +298,16 @@ def _key(u):
             np.float64(u.reproj_rms_px).tobytes(), u.associations, u.rechecked)
 
 
-@pytest.mark.parametrize("delay", [0, 4])
-def test_forgetting_leaves_every_frame_update_unchanged(delay):
+@pytest.mark.parametrize("delay,where", [(0, "thread"), (4, "thread"), pytest.param(
+    4, "process", marks=pytest.mark.skipif(not can_fork(), reason="needs os.fork"))])
+def test_forgetting_leaves_every_frame_update_unchanged(delay, where):
     """retain_all_frames off gives the same updates, bit for bit, as keeping everything:
-    inline re-checks (delay 0) and forked ones, with the clock offset estimated, a backlog
-    (the random chunks let camera frames wait for LiDAR), an id switch and people seen by
-    one sensor only."""
+    inline re-checks (delay 0) and background ones (a thread, a child process), with the
+    clock offset estimated, a backlog (the random chunks let camera frames wait for LiDAR),
+    an id switch and people seen by one sensor only."""
     sc = make_scene(3, 10.0, 21, camera_only=1, lidar_only=1, noise_px=1.0)
     sc = _split_track(sc, 0, at=90, new_id=99)
-    on = _streaming(SHORT, decision_delay_frames=delay)
+    on = _streaming(SHORT, decision_delay_frames=delay, recheck_in=where)
     off = _streaming(on, retain_all_frames=False)
     s_on, u_on = _stream(sc, on, 5)
     s_off, u_off = _stream(sc, off, 5)
@@ -522,3 +535,58 @@ def test_backlog_is_caught_up_a_few_frames_per_call():
     processed = sum(sizes)
     assert processed > 200                                    # the backlog went through
     assert len(s._pending) <= 2 * sp.min_recheck_gap_frames   # and it caught up
+
+
+@pytest.mark.skipif(not can_fork(), reason="needs os.fork")
+def test_thread_and_process_rechecks_give_the_same_stream():
+    """Where a background re-check runs does not change a single update: the thread
+    decides on a snapshot of the matcher taken when it is due, the child on the fork's
+    copy, while the matcher goes on ingesting, posing and forgetting."""
+    sc = make_scene(3, 10.0, 21, camera_only=1, lidar_only=1, noise_px=1.0)
+    sc = _split_track(sc, 0, at=90, new_id=99)
+    p = _streaming(SHORT, decision_delay_frames=4, retain_all_frames=False)
+    s_t, u_t = _stream(sc, _streaming(p, recheck_in="thread"), 5)
+    s_p, u_p = _stream(sc, _streaming(p, recheck_in="process"), 5)
+    assert sum(u.rechecked for u in u_t) >= 5
+    assert [_key(u) for u in u_t] == [_key(u) for u in u_p]
+    assert s_t.summary() == s_p.summary()
+
+
+def test_recheck_in_is_validated():
+    with pytest.raises(ValueError, match="recheck_in"):
+        StreamingParams(recheck_in="gpu")
+
+
+def test_snapshot_decides_as_the_core_did_when_it_was_taken():
+    """PcmCore.snapshot: a decision on it, after the core has gone on ingesting frames,
+    running OptMatch, posing with other pairs and forgetting the window's first frames,
+    equals the decision the core took at the snapshot; and the core is unchanged by it."""
+    sc = make_scene(3, 6.0, 24, camera_only=1, lidar_only=1, noise_px=1.0)
+    sc = _split_track(sc, 0, at=70, new_id=99)
+    cam = sc.camera
+    cf = align_camera_frames(sc.lidar, cam.people, cam.intrinsics, PARAMS)
+    F, half = cf.num_frames, cf.num_frames // 2
+    core = PcmCore(cam.camera_id, cam.intrinsics, PARAMS)
+    core.ingest(_slice_frames(cf, 0, half))
+    core.ensure_optmatch()
+    window = range(half - 50, half)
+    snap = core.snapshot()
+    d_then = core.decide(window)
+    # the core goes on: more frames and OptMatch votes, poses, forgetting
+    core.ingest(_slice_frames(cf, half, F))
+    core.ensure_optmatch()
+    for f in range(half, F, 7):
+        core.frame_pose(f, list(d_then.pairs))
+    core.forget_before(window.start + 20)
+    cache, grid = dict(core._pose_cache), {n: a.copy() for n, a in core.grid._a.items()}
+    d = snap.decide(window)
+    assert d.pairs == d_then.pairs and d.pairs
+    assert snap.associations(d) == core.associations(d_then)
+    for name in ("status", "R_cw", "t_cw", "rms_px", "mean_err_m", "err_m"):
+        assert np.array_equal(getattr(d.eval, name), getattr(d_then.eval, name),
+                              equal_nan=True)
+    assert np.array_equal(d.diagnostics.votes, d_then.diagnostics.votes)
+    assert snap.num_frames == half and core.num_frames == F
+    # the snapshot's work did not reach the core
+    assert core._pose_cache == cache and all(np.array_equal(grid[n], a)
+                                             for n, a in core.grid._a.items())
