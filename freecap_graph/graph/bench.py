@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from freecap_graph.core.forked import Forked, can_fork
 from freecap_graph.core.memory import TreeMemorySampler, tree_pss_mb
 from freecap_graph.core.types import JointEstimates, Session
 from freecap_graph.evaluation.session_eval import evaluate_camera, evaluate_joints
@@ -192,6 +193,13 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _peak_memory(session: Session, params: PipelineParams) -> tuple[float, int]:
+    """Peak PSS (MB) of this process tree during an online run, and the most processes."""
+    with TreeMemorySampler() as mem:
+        run_pipeline(session, "online", params)
+    return mem.peak_mb, mem.max_processes
+
+
 def _online_row(session: Session, C: int, seed: int, params: PipelineParams) -> dict:
     """One (session, camera count) row of the online benchmark."""
     sub = dataclasses.replace(session, cameras=session.cameras[:C])
@@ -200,11 +208,16 @@ def _online_row(session: Session, C: int, seed: int, params: PipelineParams) -> 
     t0 = time.perf_counter()
     fast = dataclasses.replace(params, online=dataclasses.replace(params.online,
                                                                   replay_speed=0.0))
-    # the matchers run in forked children: the tree's PSS counts them, once
-    with TreeMemorySampler() as mem:
-        on = run_pipeline(sub, "online", fast)
+    on = run_pipeline(sub, "online", fast)
     wall = time.perf_counter() - t0
     rss_on = peak_rss_mb()
+    # peak memory in a run of its own: the matchers run in forked children, and the tree's
+    # PSS counts them once, but reading it costs ~0.1 s of CPU per sample (every page
+    # table of every process is walked): 40 % of a core at 4 samples/s, which slowed the
+    # timed run by 6 % (BENCHMARKS.md, session 7)
+    # (in a forked child where it can: it starts from the state the timed run started from)
+    mem = Forked(lambda: _peak_memory(sub, fast), nice=0).result(raise_errors=True) \
+        if can_fork() else _peak_memory(sub, fast)
     # latency as a live capture sees it: frames arrive at their timestamps
     live = run_pipeline(sub, "online", dataclasses.replace(
         fast, run_smpl=False, online=dataclasses.replace(fast.online, replay_speed=1.0)))
@@ -223,8 +236,8 @@ def _online_row(session: Session, C: int, seed: int, params: PipelineParams) -> 
                    "asap_p50_ms": float(np.percentile(lat_fast, 50)),
                    "asap_p99_ms": float(np.percentile(lat_fast, 99)),
                    "peak_rss_mb": rss_on, "rss_before_mb": rss0,
-                   "peak_tree_pss_mb": mem.peak_mb, "tree_pss_before_mb": pss0,
-                   "processes": mem.max_processes,
+                   "peak_tree_pss_mb": mem[0], "tree_pss_before_mb": pss0,
+                   "processes": mem[1],
                    **m_on,
                    "mpjpe_ps_newest_mm": m_new["mpjpe_ps_mm"],
                    "mpjpe_pst_newest_mm": m_new["mpjpe_pst_mm"],
@@ -242,8 +255,6 @@ def run_online_benchmark(scene: str, persons: int, cameras: list[int], frames: i
     Each (session, camera count) runs in a forked child where it can (so each starts from
     the same process, not from one holding the memory of the runs before it: the 4-camera
     stream ran 2.49x instead of 2.72x real time after the 1- and 2-camera runs)."""
-    from freecap_graph.core.forked import Forked, can_fork
-
     rows = []
     for s in seeds:
         session = _simulate(scene, persons, max(cameras), frames, s)
