@@ -21,6 +21,7 @@ from freecap_graph.graph import factors as F
 from freecap_graph.graph import keys
 from freecap_graph.graph.params import GraphParams
 from freecap_graph.smoothing.adapter import FixedLagSmoother
+from freecap_graph.smoothing.kalman import inv3
 
 
 def pose_jacobian(Xc: np.ndarray, fx: float, fy: float) -> np.ndarray:
@@ -49,38 +50,64 @@ class PoseMeasurement:
 
 
 def resect(wTc0: np.ndarray, K: np.ndarray, X: np.ndarray, uv: np.ndarray, sigma_px: np.ndarray,
-           huber_k: float = 1.345, iterations: int = 6, min_points: int = 6,
-           gate_sigmas: float = 5.0) -> PoseMeasurement | None:
+           huber_k: float = 1.345, iterations: int = 4, min_points: int = 6,
+           gate_sigmas: float = 5.0, group: np.ndarray | None = None,
+           common_sigma_m: float = 0.0) -> PoseMeasurement | None:
     """Weighted robust Gauss-Newton on the pose, from ``wTc0``, then one pass that drops
-    points beyond ``gate_sigmas`` and re-solves. None if under-determined."""
-    m = _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points)
+    points beyond ``gate_sigmas`` and re-solves. None if under-determined.
+
+    Args:
+        X: (n, 3) world points; uv (n, 2) their keypoints; sigma_px (n,) (inf: unused).
+        group: (n,) the person of each point, sorted (each person's points together). With ``common_sigma_m`` > 0, each person's
+            points share an unknown world offset (per axis sigma ``common_sigma_m``: the
+            LiDAR front-end's error common to a person), estimated with the pose, and the
+            pose covariance is its marginal (the offsets eliminated). Without it, points of
+            one person count as independent, and the covariance of a pose resected from a
+            few people is several times too small.
+    """
+    use_c = group is not None and common_sigma_m > 0
+    grp = np.asarray(group) if use_c else None
+    m = _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points, grp,
+                common_sigma_m)
     if m is None:
         return None
+    m, Xw = m
     R, t = m.wTc[:3, :3], m.wTc[:3, 3]
-    Xc = (X - t) @ R
+    Xc = (Xw - t) @ R
     z = np.maximum(Xc[:, 2], 1e-6)
     pred = np.stack([K[0, 0] * Xc[:, 0] / z + K[0, 2], K[1, 1] * Xc[:, 1] / z + K[1, 2]], -1)
     e = np.linalg.norm(uv - pred, axis=-1) / sigma_px
     keep = np.isfinite(e) & (e <= gate_sigmas)
     if keep.sum() == np.isfinite(e).sum():
         return m
-    return _resect(m.wTc, K, X, uv, np.where(keep, sigma_px, np.inf), huber_k, iterations,
-                   min_points)
+    m = _resect(m.wTc, K, X, uv, np.where(keep, sigma_px, np.inf), huber_k, iterations,
+                min_points, grp, common_sigma_m)
+    return None if m is None else m[0]
 
 
-def _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points):
+def _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points, group, common_sigma_m):
+    """The solve of ``resect``: its measurement and the (n, 3) points moved by their
+    person's estimated offset (X itself without groups), or None."""
     ok = np.isfinite(sigma_px) & np.isfinite(uv[:, 0]) & np.isfinite(X[:, 0])
     if ok.sum() < min_points:
         return None
+    X0 = X
     X, uv, s = X[ok], uv[ok], sigma_px[ok]
     T = gtsam.Pose3(wTc0)
     H = None
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     inv_s = 1.0 / s
+    if group is not None:
+        gid, g_of = np.unique(group[ok], return_inverse=True)
+        if np.any(np.diff(g_of) < 0):
+            raise ValueError("resect: group must be sorted (each person's points together)")
+        starts = np.flatnonzero(np.r_[True, np.diff(g_of) > 0])    # (sums by reduceat)
+        C = np.zeros((len(gid), 3))                  # each person's world offset
+        prior = 1.0 / common_sigma_m ** 2
     for _ in range(iterations):
         M = T.matrix()
         R, t = M[:3, :3], M[:3, 3]
-        Xc = (X - t) @ R
+        Xc = ((X + C[g_of]) if group is not None else X) @ R - t @ R
         z = Xc[:, 2]
         front = z >= 0.2
         if not front.all() and front.sum() < min_points:
@@ -92,13 +119,30 @@ def _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points):
         J = pose_jacobian(Xs, fx, fy)                                  # (n, 2, 6)
         e = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2) * inv_s
         w = np.where(e <= huber_k, 1.0, huber_k / np.maximum(e, 1e-9)) * inv_s ** 2 * front
-        Jw = J * w[:, None, None]
-        H = Jw.reshape(-1, 6).T @ J.reshape(-1, 6)
-        g = Jw.reshape(-1, 6).T @ r.reshape(-1)
+        if group is None:
+            Jw = J * w[:, None, None]
+            H = Jw.reshape(-1, 6).T @ J.reshape(-1, 6)
+            g = Jw.reshape(-1, 6).T @ r.reshape(-1)
+        else:
+            # [pose; each person's offset], the offsets eliminated per person (Schur
+            # complement). d uv / d c = d uv / d Xc R^T, and d uv / d Xc is minus the
+            # translation block of the pose Jacobian (dXc/dv = -I)
+            B = np.concatenate([J, -(J[:, :, 3:] @ R.T)], axis=2)          # (n, 2, 9)
+            BwT = np.swapaxes(B * w[:, None, None], 1, 2)                  # (n, 9, 2)
+            Mg = np.add.reduceat(BwT @ B, starts)                          # (G, 9, 9)
+            bg = np.add.reduceat((BwT @ r[:, :, None])[..., 0], starts)    # (G, 9)
+            Htc = Mg[:, :6, 6:]
+            Hi = inv3(Mg[:, 6:, 6:] + np.eye(3) * prior)
+            gc = bg[:, 6:] - prior * C
+            HtcHi = Htc @ Hi                                               # (G, 6, 3)
+            H = Mg[:, :6, :6].sum(0) - np.einsum("gij,gkj->ik", HtcHi, Htc)
+            g = bg[:, :6].sum(0) - np.einsum("gij,gj->i", HtcHi, gc)
         try:
             dx = np.linalg.solve(H + 1e-9 * np.eye(6), g)
         except np.linalg.LinAlgError:
             return None
+        if group is not None:
+            C = C + np.einsum("gij,gj->gi", Hi, gc - np.einsum("gji,j->gi", Htc, dx))
         T = T.retract(dx)
         if np.linalg.norm(dx) < 1e-7:
             break
@@ -107,7 +151,11 @@ def _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points):
         return None
     cov = np.linalg.inv(H)
     rms = float(np.sqrt(np.mean(np.sum(r[front] ** 2, -1)))) if front.any() else float("inf")
-    return PoseMeasurement(T.matrix(), 0.5 * (cov + cov.T), int(front.sum()), rms)
+    Xw = X0
+    if group is not None:
+        Xw = X0.copy()
+        Xw[ok] = X + C[g_of]
+    return PoseMeasurement(T.matrix(), 0.5 * (cov + cov.T), int(front.sum()), rms), Xw
 
 
 class CameraSmootherPnP:

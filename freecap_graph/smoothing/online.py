@@ -87,6 +87,11 @@ class OnlineParams:
             relative part per joint, split as the offline graph's absolute prior and bone
             vectors split it (``KalmanParams.lidar_common_sigma_m``); False: independent
             per joint.
+        resect_lidar_common: the camera stage's resection (``pnp``) estimates each
+            person's common LiDAR offset with the pose (same split) and gives the pose
+            covariance with those offsets marginalised; False: every LiDAR keypoint's
+            error independent (the covariance of a pose from a few people is then several
+            times too small).
         rate_hz: LiDAR rate (sets the lag in frames).
         replay_speed: a recorded session streamed by ``pipeline.streaming.run_streaming``
             is fed at this multiple of real time (1.0: as a live capture, each LiDAR frame
@@ -105,6 +110,7 @@ class OnlineParams:
     matcher_processes: int = 2
     lidar_common: bool = True
     lidar_common_corr_time_s: float = 1.0
+    resect_lidar_common: bool = True
     rate_hz: float = 10.0
     replay_speed: float = 0.0
 
@@ -394,6 +400,18 @@ class _PersonStage:
         return out
 
 
+def lidar_split(params: GraphParams, common: bool) -> tuple[float, float]:
+    """The LiDAR error split as the offline graph splits it (its absolute prior and bone
+    vectors): the fraction of a joint's sigma that is its own (the bone vectors' sigma is
+    that of a difference of two joints) and the per-axis sigma (m) of the part common to
+    the person; (1, 0) when ``common`` is off or the graph has no bone vectors."""
+    lid = params.lidar
+    if not common or lid.bone_vector_sigma_m <= 0:
+        return 1.0, 0.0
+    rel = min(1.0, lid.bone_vector_sigma_m / math.sqrt(2.0) / lid.sigma_m)
+    return rel, lid.sigma_m * math.sqrt(1.0 - rel ** 2)
+
+
 class _KalmanStage:
     """All people in one vectorised ``KalmanBank``; same interface as ``_PersonStage``."""
 
@@ -407,10 +425,7 @@ class _KalmanStage:
         density = params.joint_smoothness.sigma_per_joint() * np.sqrt(1.5 * dt)
         # the LiDAR error split as the offline graph splits it: relative (the bone
         # vectors' sigma is that of a difference of two joints) and common to the person
-        lid = params.lidar
-        self.rel_frac = min(1.0, lid.bone_vector_sigma_m / math.sqrt(2.0) / lid.sigma_m) \
-            if online.lidar_common and lid.bone_vector_sigma_m > 0 else 1.0
-        common = lid.sigma_m * math.sqrt(1.0 - self.rel_frac ** 2) if self.rel_frac < 1 else 0.0
+        self.rel_frac, common = lidar_split(params, online.lidar_common)
         kp = KalmanParams(sigma_accel_mps2=tuple(density.tolist()),
                           huber_k=params.reprojection.huber_k, max_gap_s=online.lag_s,
                           bone_sigma_m=params.bones.sigma_m, lidar_common_sigma_m=common,
@@ -514,6 +529,7 @@ class OnlineEstimator:
 
     def __init__(self, params: GraphParams = GraphParams(), online: OnlineParams = OnlineParams()):
         self.params, self.online = params, online
+        self.resect_split = lidar_split(params, online.resect_lidar_common)
         self.cameras: dict[str, _CameraTrack] = {}
         self.pending: deque[FrameInput] = deque()
         self.lag_frames: int | None = None
@@ -580,11 +596,14 @@ class OnlineEstimator:
             sl = F.lidar_sigma_m(conf_l, np.repeat(rng[:, None], M, 1),
                                  np.repeat(npts[:, None], M, 1), p)
             sp = F.reprojection_sigma_px(kp[..., 2], cam.offset_m, depth, cam.K[0, 0], p)
-            # first-order marginalisation of the LiDAR point: sigma_px^2 + (f sigma_m / z)^2
-            seff = np.sqrt(sp ** 2 + (cam.K[0, 0] * sl / np.maximum(depth, 0.3)) ** 2)
+            # first-order marginalisation of the LiDAR point: sigma_px^2 + (f sigma_m / z)^2,
+            # its own part only where each person's common part is estimated in the solve
+            rel, common = self.resect_split
+            seff = np.sqrt(sp ** 2 + (cam.K[0, 0] * sl * rel / np.maximum(depth, 0.3)) ** 2)
             meas = resect(init, cam.K, X.reshape(-1, 3), kp[..., :2].reshape(-1, 2),
                           np.where(ok, seff, np.inf).reshape(-1), p.reprojection.huber_k,
-                          min_points=p.observability.min_points)
+                          min_points=p.observability.min_points,
+                          group=np.repeat(np.arange(len(tids)), M), common_sigma_m=common)
         tr.update(frame.k, frame.t_s, cam.coarse_wTc, meas, self.online.camera_reset_s)
 
     def step(self, frame: FrameInput) -> StepOutput:
