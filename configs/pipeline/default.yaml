@@ -12,6 +12,7 @@ online:
   matcher_processes: 2       # forked processes for the cameras' streaming matchers (0: none)
   lidar_common: true         # Kalman stage: a per-person LiDAR bias (error common to the person)
   lidar_common_corr_time_s: 1.0
+  resect_lidar_common: true  # camera stage: each person's common LiDAR offset solved with the pose
 smpl: ../smpl/default.yaml
 run_smpl: true               # fit SMPL (theta, beta, trans) to each person's refined joints
 chunking:                    # offline: longer sessions are solved as overlapping chunks
