@@ -56,5 +56,5 @@ class Background:
             return self._value
         if raise_errors:
             raise self._error
-        logger.debug("background work failed", exc_info=self._error)
+        logger.warning("background work failed: %r", self._error, exc_info=self._error)
         return None

@@ -207,18 +207,16 @@ def _online_row(session: Session, C: int, seed: int, params: PipelineParams) -> 
     pss0 = tree_pss_mb()
     fast = dataclasses.replace(params, online=dataclasses.replace(params.online,
                                                                   replay_speed=0.0))
-    # peak memory in a run of its own: the matchers run in forked children, and the tree's
-    # PSS counts them once, but reading it costs ~0.1 s of CPU per sample (every page
-    # table of every process is walked): 40 % of a core at 4 samples/s, which slowed the
-    # timed run by 6 % (BENCHMARKS.md, session 7). In a forked child where it can, so the
-    # timed run starts from the same state; and first: a child forked after this process
-    # has run torch's OpenMP pool (the SMPL fit) hangs in it
-    mem = Forked(lambda: _peak_memory(sub, fast), nice=0).result(raise_errors=True) \
-        if can_fork() else _peak_memory(sub, fast)
     t0 = time.perf_counter()
     on = run_pipeline(sub, "online", fast)
     wall = time.perf_counter() - t0
     rss_on = peak_rss_mb()
+    # peak memory in a run of its own, after the timed one: the matchers run in forked
+    # children, and the tree's PSS counts them once, but reading it costs ~0.1 s of CPU
+    # per sample (every page table of every process is walked): 40 % of a core at 4
+    # samples/s, which slowed the timed run by 6 % (BENCHMARKS.md, session 7). (Not in a
+    # forked child: PSS would charge it only a share of the pages it inherits.)
+    mem = _peak_memory(sub, fast)
     # latency as a live capture sees it: frames arrive at their timestamps
     live = run_pipeline(sub, "online", dataclasses.replace(
         fast, run_smpl=False, online=dataclasses.replace(fast.online, replay_speed=1.0)))

@@ -330,7 +330,7 @@ class StreamingParams:
     min_recheck_gap_frames: int = 10
     recheck_window_frames: int = 100
     decision_delay_frames: int = 30
-    recheck_in: str = "thread"
+    recheck_in: Literal["thread", "process"] = "thread"
     pose_lidar_frames_only: bool = True
     backlog_frames_per_call: int = 6
     wait_for_decisions: bool = True

@@ -553,8 +553,10 @@ class PcmCore:
         :meth:`forget_before` and cache updates of this core do not change, for a decision
         in a background thread (``decide`` on it gives what it gives here now). The
         aligned frames are shared (they are never modified, only replaced); the containers
-        that change in place are copied: the per-pair sums and presence (a few KB), the
-        lists of frames and the memo caches (references only)."""
+        that change in place are copied: the per-pair sums and presence matrices, the
+        lists of frames and the memo caches (references only). With
+        ``streaming.retain_all_frames`` off these are bounded by the re-check window (a
+        few hundred KB); kept, they grow with the stream, and so does each copy."""
         s = copy.copy(self)
         s._chunks, s._starts, s._times = list(self._chunks), list(self._starts), \
             list(self._times)

@@ -271,14 +271,14 @@ class StreamingPCM:
     def summary(self) -> StreamSummary:
         """The stream's state now: no further processing and no decision (a live capture's
         end; ``finish`` re-decides on every frame, which costs seconds per camera on a
-        minute of stream). Children still running are waited for and discarded."""
+        minute of stream). Background work still running is waited for and discarded."""
         self.close()
         off = self._offset
         return StreamSummary(self.camera_id, self._assoc,
                              float(off.offset_s) if off is not None else 0.0)
 
     def close(self) -> None:
-        """Wait for (and discard) work still running in a child process."""
+        """Wait for (and discard) background work still running (a thread or a child)."""
         if self._pending_decision is not None:
             self._pending_decision.result()
             self._pending_decision = None
@@ -319,8 +319,8 @@ class StreamingPCM:
             if final or not self._can_defer():
                 self._set_offset(estimate())
                 return True
-            # like a re-check: in a child, in force decision_delay_frames camera periods
-            # later on the LiDAR clock (the camera frames wait in the queue meanwhile)
+            # like a re-check: in the background, in force decision_delay_frames camera
+            # periods later on the LiDAR clock (the camera frames wait in the queue meanwhile)
             period = (self._pending[n - 1][0] - self._pending[0][0]) / max(1, n - 1)
             self._pending_offset = self._background(
                 estimate, t_l[-1] + sp.decision_delay_frames * period - 1e-9, nice=10)
@@ -334,7 +334,7 @@ class StreamingPCM:
 
     def _offset_estimator(self, end: float):
         """The clock-offset estimate on the camera frames up to ``end`` and every LiDAR
-        frame so far, as a function of no arguments (to run here or in a child), and the
+        frame so far, as a function of no arguments (to run here or in the background), and the
         number of those camera frames."""
         t_l = self._lidar.times
         n = sum(1 for r in self._pending if r[0] <= end)
@@ -412,8 +412,9 @@ class StreamingPCM:
         ``updates``.
 
         The next frame, ``core.num_frames``, may take a re-check on the window of
-        ``recheck_window_frames`` frames ending with it (inline, or forked: the child
-        reads its own snapshot, so later forgetting here cannot reach it) and reads the
+        ``recheck_window_frames`` frames ending with it (inline, or in the background on a
+        snapshot, a thread's or a forked child's, which later forgetting here cannot
+        reach) and reads the
         time of the frame before it (:meth:`_is_lidar_frame`); frames before both are
         freed, in steps of a tenth of the window. A camera frame at LiDAR time t is
         interpolated between the last LiDAR frame before t and the first at or after it,
@@ -510,7 +511,8 @@ class StreamingPCM:
         return job
 
     def _decided(self, reply) -> tuple[Association, ...] | None:
-        """A child's reply (None if it failed): merge its poses, return its associations."""
+        """A background re-check's reply (None if it failed): merge its poses, return its
+        associations."""
         if reply is None:
             return None
         assoc, cached = reply

@@ -58,7 +58,7 @@ def resect(wTc0: np.ndarray, K: np.ndarray, X: np.ndarray, uv: np.ndarray, sigma
 
     Args:
         X: (n, 3) world points; uv (n, 2) their keypoints; sigma_px (n,) (inf: unused).
-        group: (n,) the person of each point, sorted (each person's points together). With ``common_sigma_m`` > 0, each person's
+        group: (n,) the person of each point, each person's points together. With ``common_sigma_m`` > 0, each person's
             points share an unknown world offset (per axis sigma ``common_sigma_m``: the
             LiDAR front-end's error common to a person), estimated with the pose, and the
             pose covariance is its marginal (the offsets eliminated). Without it, points of
@@ -67,6 +67,8 @@ def resect(wTc0: np.ndarray, K: np.ndarray, X: np.ndarray, uv: np.ndarray, sigma
     """
     use_c = group is not None and common_sigma_m > 0
     grp = np.asarray(group) if use_c else None
+    if use_c and grp.shape != (len(X),):
+        raise ValueError(f"resect: group has shape {grp.shape}, expected ({len(X)},)")
     m = _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points, grp,
                 common_sigma_m)
     if m is None:
@@ -75,7 +77,8 @@ def resect(wTc0: np.ndarray, K: np.ndarray, X: np.ndarray, uv: np.ndarray, sigma
     R, t = m.wTc[:3, :3], m.wTc[:3, 3]
     Xc = (Xw - t) @ R
     z = np.maximum(Xc[:, 2], 1e-6)
-    pred = np.stack([K[0, 0] * Xc[:, 0] / z + K[0, 2], K[1, 1] * Xc[:, 1] / z + K[1, 2]], -1)
+    pred = np.stack([K[0, 0] * Xc[:, 0] / z + K[0, 2],
+                     K[1, 1] * Xc[:, 1] / z + K[1, 2]], -1)
     e = np.linalg.norm(uv - pred, axis=-1) / sigma_px
     keep = np.isfinite(e) & (e <= gate_sigmas)
     if keep.sum() == np.isfinite(e).sum():
@@ -98,11 +101,12 @@ def _resect(wTc0, K, X, uv, sigma_px, huber_k, iterations, min_points, group, co
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     inv_s = 1.0 / s
     if group is not None:
-        gid, g_of = np.unique(group[ok], return_inverse=True)
-        if np.any(np.diff(g_of) < 0):
-            raise ValueError("resect: group must be sorted (each person's points together)")
-        starts = np.flatnonzero(np.r_[True, np.diff(g_of) > 0])    # (sums by reduceat)
-        C = np.zeros((len(gid), 3))                  # each person's world offset
+        g = np.asarray(group)[ok]
+        starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])      # runs (sums by reduceat)
+        if len(np.unique(g[starts])) != len(starts):
+            raise ValueError("resect: each group's points must be together (one run each)")
+        g_of = np.cumsum(np.r_[True, g[1:] != g[:-1]]) - 1             # run of each point
+        C = np.zeros((len(starts), 3))               # each person's world offset
         prior = 1.0 / common_sigma_m ** 2
     for _ in range(iterations):
         M = T.matrix()

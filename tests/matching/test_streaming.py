@@ -564,9 +564,12 @@ def test_snapshot_decides_as_the_core_did_when_it_was_taken():
     sc = make_scene(3, 6.0, 24, camera_only=1, lidar_only=1, noise_px=1.0)
     sc = _split_track(sc, 0, at=70, new_id=99)
     cam = sc.camera
-    cf = align_camera_frames(sc.lidar, cam.people, cam.intrinsics, PARAMS)
+    # (no C_init gate: the decision goes through OptMatch's votes, which the core keeps
+    # adding to after the snapshot)
+    params = dataclasses.replace(PARAMS, gate=dataclasses.replace(PARAMS.gate, enabled=False))
+    cf = align_camera_frames(sc.lidar, cam.people, cam.intrinsics, params)
     F, half = cf.num_frames, cf.num_frames // 2
-    core = PcmCore(cam.camera_id, cam.intrinsics, PARAMS)
+    core = PcmCore(cam.camera_id, cam.intrinsics, params)
     core.ingest(_slice_frames(cf, 0, half))
     core.ensure_optmatch()
     window = range(half - 50, half)
@@ -585,8 +588,52 @@ def test_snapshot_decides_as_the_core_did_when_it_was_taken():
     for name in ("status", "R_cw", "t_cw", "rms_px", "mean_err_m", "err_m"):
         assert np.array_equal(getattr(d.eval, name), getattr(d_then.eval, name),
                               equal_nan=True)
-    assert np.array_equal(d.diagnostics.votes, d_then.diagnostics.votes)
+    dg, dt = d.diagnostics, d_then.diagnostics
+    assert dg.path == dt.path == "optmatch" and dg.votes.sum() > 0
+    for name in ("votes", "copresent", "similarity"):
+        assert np.array_equal(getattr(dg, name), getattr(dt, name), equal_nan=True)
+    assert dg.optmatch_frames == dt.optmatch_frames
     assert snap.num_frames == half and core.num_frames == F
+    # (and the core's sums did move on: a decision sharing them would have seen it)
+    lids, cids = dt.lidar_ids, dt.camera_ids
+    assert not np.array_equal(core.grid.get("votes", lids, cids), dt.votes)
     # the snapshot's work did not reach the core
     assert core._pose_cache == cache and all(np.array_equal(grid[n], a)
                                              for n, a in core.grid._a.items())
+
+
+def test_a_stale_background_recheck_gives_the_same_stream(monkeypatch):
+    """The thread's snapshot at its most stale: each background job runs only when its
+    result is asked for (frames later, after the matcher ingested, posed and forgot
+    meanwhile). The stream equals the one with jobs run at once, inline at the moment
+    they are due (a forked child's view)."""
+    import freecap_graph.matching.streaming as streaming
+
+    class Lazy:
+        def __init__(self, fn, apply_at=0.0, cset=None):
+            self.fn, self.apply_at, self.cset = fn, apply_at, cset or set()
+
+        def done(self):
+            return True
+
+        def result(self, raise_errors=False):
+            return self.fn()
+
+    class Eager(Lazy):
+        def __init__(self, fn, apply_at=0.0, cset=None):
+            super().__init__(fn, apply_at, cset)
+            self.value = fn()
+
+        def result(self, raise_errors=False):
+            return self.value
+
+    sc = make_scene(3, 10.0, 21, camera_only=1, lidar_only=1, noise_px=1.0)
+    sc = _split_track(sc, 0, at=90, new_id=99)
+    p = _streaming(SHORT, decision_delay_frames=4, retain_all_frames=False, recheck_in="thread")
+    out = []
+    for cls in (Eager, Lazy):
+        monkeypatch.setattr(streaming, "Background", cls)
+        s, ups = _stream(sc, p, 5)
+        out.append(([_key(u) for u in ups], s.summary()))
+        assert sum(u.rechecked for u in ups) >= 5
+    assert out[0] == out[1]

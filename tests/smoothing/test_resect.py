@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+import pytest
 
 from freecap_graph.smoothing.camera_stage import pose_jacobian, resect
 
@@ -142,3 +143,23 @@ def test_grouped_resection_without_offsets_is_close_to_independent():
     mg = resect(T.matrix(), K, X_true, uv, s, group=group, common_sigma_m=1e-4)
     np.testing.assert_allclose(mg.wTc, mi.wTc, atol=1e-5)
     np.testing.assert_allclose(mg.cov, mi.cov, rtol=1e-3)
+
+
+def test_grouped_resection_takes_groups_in_any_order_but_together():
+    T, X_true, X, group, rng = _people(7, G=3, per=10)
+    uv = _project(T, X_true) + rng.normal(0, 1.0, (len(X), 2))
+    s = np.full(len(X), 1.0)
+    m = resect(T.matrix(), K, X, uv, s, group=group, common_sigma_m=0.08)
+    # the same points with the labels renamed (descending): the same solve
+    m2 = resect(T.matrix(), K, X, uv, s, group=2 - group, common_sigma_m=0.08)
+    np.testing.assert_allclose(m2.wTc, m.wTc, atol=1e-12)
+    split = group.copy()
+    split[:3] = 2                                        # person 2 in two runs
+    with pytest.raises(ValueError, match="together"):
+        resect(T.matrix(), K, X, uv, s, group=split, common_sigma_m=0.08)
+    with pytest.raises(ValueError, match="shape"):
+        resect(T.matrix(), K, X, uv, s, group=group[:-1], common_sigma_m=0.08)
+    # a person whose points are all unusable is simply absent
+    s_off = np.where(group == 1, np.inf, s)
+    m3 = resect(T.matrix(), K, X, uv, s_off, group=group, common_sigma_m=0.08)
+    assert m3 is not None and m3.num_points == int((group != 1).sum())
