@@ -10,6 +10,8 @@ lidar:
   points_ref: 300           # sigma grows as sqrt(points_ref / num_points) when fewer points
   max_sigma_m: 0.5
   min_conf: 0.05            # keypoints below this confidence get no prior
+  person_offset: false      # true: a per-person offset (AR(1)) for the common error, no bone vectors
+  person_offset_corr_time_s: 1.0
 reprojection:
   # At confidence 1, divided by confidence. Larger than the detector's per-frame noise
   # (~4 px): its errors persist over ~0.5-1 s, so frames are not independent evidence.

@@ -115,6 +115,47 @@ def add_lidar_priors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarra
     return n
 
 
+def add_lidar_offsets(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, p: int,
+                      k_idx: np.ndarray, t_s: np.ndarray, kp: np.ndarray,
+                      sigma_rel_m: np.ndarray, sigma_common_m: float, corr_time_s: float,
+                      noise: NoiseCache) -> int:
+    """Person p's LiDAR keypoints as joint - a per-state offset of the person (minus the
+    error common to its joints) + the joint's own error: ``BetweenFactorPoint3(o_k, J_kj,
+    z_kj)`` (residual J - o - z) with ``sigma_rel_m`` (n, 24), and the offsets (inserted
+    at 0) a stationary AR(1) of
+    per-axis sigma ``sigma_common_m``: with a = exp(-dt / corr_time_s) per step, a
+    ``BetweenFactorPoint3(o_k, o_k+1, 0)`` of variance s^2 (1 - a^2) / a and a prior of
+    precision (1 / (1 + a_in) - a_out / (1 + a_out)) / s^2 on each (a_in = 0 at the
+    first state, a_out = 0 at the last): together exactly the AR(1)'s tridiagonal
+    information. Returns the number of keypoint factors."""
+    if len(k_idx) == 0:
+        return 0
+    okeys = keys.offset_keys(p, k_idx)
+    t = np.asarray(t_s, float)[np.asarray(k_idx)]
+    a = np.exp(-np.diff(t) / corr_time_s)                                     # (n-1,)
+    a_in = np.r_[0.0, a]
+    a_out = np.r_[a, 0.0]
+    prec = 1.0 / (1.0 + a_in) - a_out / (1.0 + a_out)
+    s2 = sigma_common_m ** 2
+    for i, k in enumerate(okeys):
+        values.insert(k, np.zeros(3))
+        graph.add(gtsam.PriorFactorPoint3(k, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
+            3, math.sqrt(s2 / max(prec[i], 1e-12)))))
+    for i in range(len(okeys) - 1):
+        ai = max(a[i], 1e-12)
+        graph.add(gtsam.BetweenFactorPoint3(okeys[i], okeys[i + 1], np.zeros(3),
+                                            gtsam.noiseModel.Isotropic.Sigma(
+                                                3, math.sqrt(s2 * (1.0 - ai * ai) / ai))))
+    table = keys.joint_key_table(p, k_idx, kp.shape[1])
+    ok = np.isfinite(sigma_rel_m) & np.isfinite(kp[..., 0])
+    models = noise.iso_many(3, np.where(ok, sigma_rel_m, np.nan))
+    n = 0
+    for i, j in zip(*np.nonzero(ok)):
+        graph.add(gtsam.BetweenFactorPoint3(okeys[i], table[i][j], kp[i, j], models[i, j]))
+        n += 1
+    return n
+
+
 def add_lidar_bone_vectors(graph: gtsam.NonlinearFactorGraph, p: int, k_idx: np.ndarray,
                            kp: np.ndarray, sigma_abs_m: np.ndarray, bones, params: GraphParams,
                            noise: NoiseCache, at: np.ndarray | None = None,

@@ -10,6 +10,8 @@ readably) and pack our indices into the 56 bits:
 - camera twist (constant-velocity camera model): char ``'w'``, same packing as cameras.
 - detector landmark ``wPk(p, k, t)`` (a keypoint as a combination of joints): char ``'k'``,
   same packing as joints with the keypoint index in place of the joint.
+- a person's LiDAR offset ``o(p, t)`` (``lidar.person_offset``): char ``'o'``, packed as
+  joint 0 of that person.
 
 ``t`` is a frame index on the state grid of the graph (see ``graph/timing.py``), not a
 timestamp.
@@ -29,6 +31,7 @@ JOINT_CHAR = "l"
 VELOCITY_CHAR = "v"
 CAMERA_VELOCITY_CHAR = "w"
 LANDMARK_CHAR = "k"
+OFFSET_CHAR = "o"
 
 
 class KeyError_(ValueError):
@@ -99,6 +102,11 @@ def landmark_key_table(p: int, t_idx, num_keypoints: int) -> list[list[int]]:
     return _key_table(LANDMARK_CHAR, p, t_idx, num_keypoints, "k")
 
 
+def offset_keys(p: int, t_idx) -> list[int]:
+    """Keys of person ``p``'s LiDAR offsets at states ``t_idx``."""
+    return [row[0] for row in _key_table(OFFSET_CHAR, p, t_idx, 1, "j")]
+
+
 def velocity_key(p: int, j: int, t: int) -> int:
     _check("p", p, 16)
     _check("j", j, 8)
@@ -107,7 +115,7 @@ def velocity_key(p: int, j: int, t: int) -> int:
 
 
 class DecodedKey(NamedTuple):
-    kind: str  # "camera" | "camera_velocity" | "joint" | "velocity" | "landmark"
+    kind: str  # "camera" | "camera_velocity" | "joint" | "velocity" | "landmark" | "offset"
     c: int | None
     p: int | None
     j: int | None
@@ -122,7 +130,8 @@ def decode(key: int) -> DecodedKey:
     if ch in (CAMERA_CHAR, CAMERA_VELOCITY_CHAR):
         return DecodedKey("camera" if ch == CAMERA_CHAR else "camera_velocity", idx >> _T_BITS,
                           None, None, t)
-    if ch in (JOINT_CHAR, VELOCITY_CHAR, LANDMARK_CHAR):
-        kind = {JOINT_CHAR: "joint", VELOCITY_CHAR: "velocity", LANDMARK_CHAR: "landmark"}[ch]
+    if ch in (JOINT_CHAR, VELOCITY_CHAR, LANDMARK_CHAR, OFFSET_CHAR):
+        kind = {JOINT_CHAR: "joint", VELOCITY_CHAR: "velocity", LANDMARK_CHAR: "landmark",
+                OFFSET_CHAR: "offset"}[ch]
         return DecodedKey(kind, None, idx >> 40, (idx >> _T_BITS) & 0xFF, t)
     raise KeyError_(f"key {key} (char {ch!r}) is not a freecap-graph key")

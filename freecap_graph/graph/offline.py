@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -175,6 +176,17 @@ def _lidar_sigmas(problem: GraphProblem, params: GraphParams, p: int, k_idx: np.
                            problem.num_points[p, k_idx][:, None], params)
 
 
+def _offset_split(params: GraphParams) -> tuple[float, float]:
+    """(fraction of a joint's LiDAR sigma that is its own, per-axis sigma of the person's
+    common offset), as the bone vectors split it (their sigma is that of a difference)."""
+    lid = params.lidar
+    if lid.bone_vector_sigma_m <= 0:
+        raise ValueError("lidar.person_offset needs lidar.bone_vector_sigma_m > 0 (the "
+                         "relative part of the LiDAR sigma)")
+    rel = min(1.0, lid.bone_vector_sigma_m / math.sqrt(2.0) / lid.sigma_m)
+    return rel, lid.sigma_m * math.sqrt(max(0.0, 1.0 - rel ** 2))
+
+
 def build_people(problem: GraphProblem, params: GraphParams,
                  init_joints: list[np.ndarray] | None = None) -> PeopleGraph:
     """Joint variables and the camera-free factors of every person. Reads only the
@@ -197,9 +209,15 @@ def build_people(problem: GraphProblem, params: GraphParams,
             for j in range(24):
                 values.insert(row[j], X0[j])
         sig = _lidar_sigmas(problem, params, p, k_idx)
-        counts["lidar"] += F.add_lidar_priors(graph, p, k_idx, problem.lidar_kp[p, k_idx], sig,
-                                              noise)
-        if params.lidar.bone_vector_scope == "all":
+        if params.lidar.person_offset:
+            rel, common = _offset_split(params)
+            counts["lidar"] += F.add_lidar_offsets(
+                graph, values, p, k_idx, t_s, problem.lidar_kp[p, k_idx], sig * rel, common,
+                params.lidar.person_offset_corr_time_s, noise)
+        else:
+            counts["lidar"] += F.add_lidar_priors(graph, p, k_idx, problem.lidar_kp[p, k_idx],
+                                                  sig, noise)
+        if params.lidar.bone_vector_scope == "all" and not params.lidar.person_offset:
             counts["lidar_bone"] += F.add_lidar_bone_vectors(
                 graph, p, k_idx, problem.lidar_kp[p, k_idx], sig, bones, params, noise)
         counts["smooth"] += F.add_joint_smoothness(graph, p, k_idx, t_s, params, values,
@@ -244,7 +262,7 @@ def build_graph(problem: GraphProblem, params: GraphParams,
     t_s = problem.timestamps_s
     seen = camera_seen_states(problem, params, drop)
     bone_spans: dict[tuple[int, int], tuple[int, int]] = {}
-    if params.lidar.bone_vector_scope != "all":
+    if params.lidar.bone_vector_scope != "all" and not params.lidar.person_offset:
         for p in range(problem.num_people):
             k_idx = p_states[p]
             if k_idx.size:

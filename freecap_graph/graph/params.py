@@ -29,7 +29,13 @@ class LidarNoise:
     ``bone_vector_scope``: ``camera_states`` adds bone vectors only at the states where a
     camera observes the person (their job is to keep reprojections from bending the
     skeleton; without a camera they double-count the LiDAR's own, temporally correlated
-    error and cost PS, BENCHMARKS.md); ``all`` adds them everywhere."""
+    error and cost PS, BENCHMARKS.md); ``all`` adds them everywhere.
+
+    ``person_offset``: instead, each person has an offset variable per state (the common
+    error: ``BetweenFactorPoint3(offset, joint, keypoint)`` per joint with the relative
+    sigma ``bone_vector_sigma_m / sqrt 2``, the offsets an AR(1) chain of per-axis sigma
+    ``sigma_m * sqrt(1 - rel^2)`` and correlation time ``person_offset_corr_time_s``), and
+    no bone vectors: the split the online estimator uses."""
 
     sigma_m: float = 0.09
     bone_vector_sigma_m: float = 0.035
@@ -38,6 +44,8 @@ class LidarNoise:
     points_ref: int = 300
     max_sigma_m: float = 0.5
     min_conf: float = 0.05
+    person_offset: bool = False
+    person_offset_corr_time_s: float = 1.0
 
 
 @dataclass(frozen=True)
