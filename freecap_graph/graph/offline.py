@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -177,14 +176,11 @@ def _lidar_sigmas(problem: GraphProblem, params: GraphParams, p: int, k_idx: np.
 
 
 def _offset_split(params: GraphParams) -> tuple[float, float]:
-    """(fraction of a joint's LiDAR sigma that is its own, per-axis sigma of the person's
-    common offset), as the bone vectors split it (their sigma is that of a difference)."""
-    lid = params.lidar
-    if lid.bone_vector_sigma_m <= 0:
+    """``LidarNoise.split`` for ``lidar.person_offset``, which needs bone vectors to split."""
+    if params.lidar.bone_vector_sigma_m <= 0:
         raise ValueError("lidar.person_offset needs lidar.bone_vector_sigma_m > 0 (the "
                          "relative part of the LiDAR sigma)")
-    rel = min(1.0, lid.bone_vector_sigma_m / math.sqrt(2.0) / lid.sigma_m)
-    return rel, lid.sigma_m * math.sqrt(max(0.0, 1.0 - rel ** 2))
+    return params.lidar.split()
 
 
 def build_people(problem: GraphProblem, params: GraphParams,

@@ -6,6 +6,7 @@ Defaults equal ``configs/graph/default.yaml``; load that file with
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -46,6 +47,16 @@ class LidarNoise:
     min_conf: float = 0.05
     person_offset: bool = False
     person_offset_corr_time_s: float = 1.0
+
+    def split(self) -> tuple[float, float]:
+        """The error split into each joint's own part and the part common to the person,
+        as the bone vectors imply it (their sigma is that of a difference of two joints):
+        (fraction of a joint's sigma that is its own, per-axis sigma of the common part in
+        m, from ``sigma_m``); (1, 0) without bone vectors."""
+        if self.bone_vector_sigma_m <= 0:
+            return 1.0, 0.0
+        rel = min(1.0, self.bone_vector_sigma_m / math.sqrt(2.0) / self.sigma_m)
+        return rel, self.sigma_m * math.sqrt(max(0.0, 1.0 - rel ** 2))
 
 
 @dataclass(frozen=True)

@@ -58,6 +58,12 @@ class KalmanParams:
     lidar_common_corr_time_s: float = 1.0
 
 
+def finite0(x: np.ndarray) -> np.ndarray:
+    """``x`` with NaN (and inf) as 0 (``np.nan_to_num`` without its large-value fill, and
+    several times faster on the small arrays of one frame)."""
+    return np.where(np.isfinite(x), x, 0.0)
+
+
 def inv3(A: np.ndarray) -> np.ndarray:
     """Inverse of a stack of 3 x 3 matrices (..., 3, 3), in closed form (the adjugate over
     the determinant): several times faster than LAPACK on the small blocks of a frame."""

@@ -1,20 +1,21 @@
 """Fixed-lag online estimation: a streaming estimator with bounded latency and memory.
 
-Design (decoupled, measured against the joint smoother in BENCHMARKS.md):
+Design (decoupled, measured against the joint smoother in BENCHMARKS.md): per LiDAR frame,
 
-1. **Camera stage**, one fixed-lag smoother per camera: pose + twist states with the
-   constant-velocity prior, the PCM pose as a weak prior, and *joint copies* of the
-   people it sees, anchored by their LiDAR keypoints and marginalised with the window.
-   A camera couples only its own copies, so the marginal stays small.
-2. **Person stage**, one fixed-lag smoother per person: LiDAR priors, constant-velocity
-   and bone-length factors, and the camera keypoints as ``TriangulationFactorCal3_S2``
-   against the camera stage's estimate taken ``camera_delay_frames`` later (so the
-   camera has been smoothed by a few newer frames). People are independent given the
-   cameras, so the person stage runs in worker processes (``workers``).
+1. **camera stage**, one per camera: ``camera_stage.py`` (``pnp``, default: a resection
+   from the LiDAR people, each person's common LiDAR offset solved with the pose, into a
+   per-camera pose + twist fixed-lag smoother) or ``camera_copies.py`` (``copies``: joint
+   copies anchored by their LiDAR keypoints inside the camera smoother);
+2. **person stage**, ``camera_delay_frames`` later (so the cameras have been smoothed by a
+   few newer frames): ``kalman_stage.py`` (``kalman``, default: every person in one
+   vectorised fixed-lag Kalman smoother) or ``isam2_people.py`` (``isam2``: one iSAM2
+   fixed-lag smoother per person, in worker processes). People are independent given the
+   cameras.
 
 Outputs per LiDAR frame: the newest estimate (latency: ``camera_delay_frames``) and the
 estimate at the end of the lag (latency: ``camera_delay_frames + lag``), which is the
-one to use (the newest is much noisier).
+one to use (the newest is noisier). This module holds the parameters, the per-frame
+inputs, the estimator that runs the stages, and the collection of its outputs.
 
 All calls to the fixed-lag smoother API go through ``smoothing/adapter.py``.
 """
@@ -22,43 +23,23 @@ All calls to the fixed-lag smoother API go through ``smoothing/adapter.py``.
 from __future__ import annotations
 
 import logging
-import math
 import multiprocessing as mp
 import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Literal
 
-import gtsam
 import numpy as np
 
-from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.graph import factors as F
-from freecap_graph.graph import keys
 from freecap_graph.graph.params import GraphParams
-from freecap_graph.smoothing.adapter import FixedLagSmoother
+from freecap_graph.smoothing.camera_copies import CopiesCameraSmoother
 from freecap_graph.smoothing.camera_stage import CameraSmootherPnP, resect
-from freecap_graph.smoothing.kalman import KalmanBank, KalmanParams
+from freecap_graph.smoothing.isam2_people import Isam2PersonStage, person_worker
+from freecap_graph.smoothing.kalman import finite0
+from freecap_graph.smoothing.kalman_stage import KalmanPersonStage, lidar_split
 
 log = logging.getLogger(__name__)
-
-_BONES = SMPL24.bones
-
-
-def _nanmedian0(D: np.ndarray) -> np.ndarray:
-    """``np.nanmedian(D, axis=0)`` for a 2-D array (NaN for an all-NaN column), by sorting
-    (NaNs sort last): numpy's goes through masked arrays, ~1 ms on a (50, 23) history."""
-    S = np.sort(D, axis=0)
-    n = np.isfinite(D).sum(0)
-    lo = np.take_along_axis(S, np.maximum((n - 1) // 2, 0)[None], 0)[0]
-    hi = np.take_along_axis(S, np.maximum(n // 2, 0)[None], 0)[0]
-    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
-
-
-def _finite0(x: np.ndarray) -> np.ndarray:
-    """``x`` with NaN (and inf) as 0 (``np.nan_to_num`` without its large-value fill, and
-    several times faster on the small arrays of one frame)."""
-    return np.where(np.isfinite(x), x, 0.0)
 
 
 @dataclass(frozen=True)
@@ -190,337 +171,6 @@ class StepOutput:
     latency_ms: float
 
 
-# --- camera stage --------------------------------------------------------------------------
-
-class _CameraTrack:
-    def __init__(self, c: int, params: GraphParams, lag_s: float, relin: float):
-        self.c = c
-        self.params = params
-        self.sm = FixedLagSmoother(lag_s, relin)
-        self.last_k: int | None = None
-        self.last_t: float | None = None
-        self.obs_count: dict[int, int] = {}
-        self.lag_s = lag_s
-        self.relin = relin
-
-    def _reset(self):
-        self.sm = FixedLagSmoother(self.lag_s, self.relin)
-        self.last_k = self.last_t = None
-
-    def update(self, k: int, t: float, cam: CameraObs, lidar: dict[int, LidarObs],
-               reset_s: float) -> None:
-        p = self.params
-        if self.last_t is not None and (t - self.last_t > reset_s
-                                        or not self.sm.contains(keys.camera_key(self.c, self.last_k))):
-            self._reset()
-        xk, wk = keys.camera_key(self.c, k), keys.camera_velocity_key(self.c, k)
-        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
-        if self.last_k is None:
-            if cam.coarse_wTc is None:
-                return  # cannot start a chain without any pose
-            init = cam.coarse_wTc
-            values.insert(wk, np.zeros(6))
-            graph.add(gtsam.PriorFactorVector(wk, np.zeros(6), gtsam.noiseModel.Isotropic.Sigma(6, 10.0)))
-        else:
-            prev = self.sm.pose(keys.camera_key(self.c, self.last_k))
-            xi = np.asarray(self.sm._values().atVector(keys.camera_velocity_key(self.c, self.last_k)))
-            init = (gtsam.Pose3(prev).retract(xi * (t - self.last_t))).matrix()
-            values.insert(wk, xi)
-            cs = p.camera_smoothness
-            q = np.array([math.radians(cs.sigma_accel_rot_deg_per_s2) ** 2] * 3
-                         + [cs.sigma_accel_trans_mps2 ** 2] * 3)
-            graph.add(gtsam.WnoaMotionFactorPose3(
-                gtsam.StateData(keys.camera_key(self.c, self.last_k),
-                                keys.camera_velocity_key(self.c, self.last_k), self.last_t),
-                gtsam.StateData(xk, wk, t), q))
-        values.insert(xk, gtsam.Pose3(init))
-        stamps[xk] = stamps[wk] = t
-        if cam.coarse_wTc is not None:
-            graph.add(gtsam.PriorFactorPose3(xk, gtsam.Pose3(cam.coarse_wTc), F.camera_prior_noise(p)))
-        noise = F.NoiseCache(p.reprojection.huber_k)
-        cal = gtsam.Cal3_S2(cam.K[0, 0], cam.K[1, 1], cam.K[0, 1], cam.K[0, 2], cam.K[1, 2])
-        n = 0
-        R, tt = init[:3, :3], init[:3, 3]
-        for tid, kp in cam.people.items():
-            lo = lidar.get(tid)
-            if lo is None:
-                continue
-            X = cam.landmarks(lo.kp)
-            conf_l = lo.conf[cam.smpl_idx]
-            depth = (X - tt) @ R[:, 2]
-            ok = (kp[:, 2] >= p.reprojection.min_conf) & np.isfinite(kp[:, 0]) & \
-                np.isfinite(X[:, 0]) & (conf_l >= p.lidar.min_conf) & (depth > 0.3)
-            if not ok.any():
-                continue
-            sig_l = F.lidar_sigma_m(conf_l, np.full(len(X), np.linalg.norm(X[0, :2])),
-                                    np.full(len(X), lo.num_points), p)
-            sig_px = F.reprojection_sigma_px(kp[:, 2], cam.offset_m, depth, cam.K[0, 0], p)
-            for m in np.flatnonzero(ok):
-                lk = keys.landmark_key(tid % 65536, int(m), k)
-                values.insert(lk, X[m])
-                stamps[lk] = t
-                graph.add(gtsam.PriorFactorPoint3(lk, X[m], noise.iso(3, float(sig_l[m]))))
-                graph.add(gtsam.GenericProjectionFactorCal3_S2(
-                    kp[m, :2], noise.robust_px(float(sig_px[m])), xk, lk, cal))
-                n += 1
-        self.sm.update(graph, values, stamps)
-        self.obs_count[k] = n
-        for old in [kk for kk in self.obs_count if kk < k - 100]:
-            del self.obs_count[old]
-        self.last_k, self.last_t = k, t
-
-    def pose(self, k: int) -> np.ndarray | None:
-        return self.sm.pose(keys.camera_key(self.c, k)) if k >= 0 else None
-
-    def observable(self, k: int, min_points: int) -> bool:
-        return sum(self.obs_count.get(kk, 0) for kk in (k - 1, k, k + 1)) >= min_points
-
-
-# --- person stage --------------------------------------------------------------------------
-
-class _PersonTrack:
-    def __init__(self, slot: int, params: GraphParams, online: OnlineParams):
-        self.slot = slot
-        self.params = params
-        self.sm = FixedLagSmoother(online.lag_s, online.relinearize_threshold)
-        self.states: deque[tuple[int, float]] = deque()
-        self.bone_hist: deque[np.ndarray] = deque(maxlen=online.bone_history)
-        self.noise = F.NoiseCache(params.reprojection.huber_k)
-        self.lag_s = online.lag_s
-
-    def update(self, k: int, t: float, lo: LidarObs,
-               cams: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]) -> None:
-        p = self.params
-        s = self.slot
-        # drop states that the smoother marginalised
-        while self.states and not self.sm.contains(keys.joint_key(s, 0, self.states[0][0])):
-            self.states.popleft()
-        if self.states and t - self.states[-1][1] > self.lag_s:
-            self.sm = FixedLagSmoother(self.lag_s, self.sm._thresh)
-            self.states.clear()
-        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
-        kp = np.where(np.isfinite(lo.kp), lo.kp, np.nan)
-        if not np.isfinite(kp).all():
-            fill = np.nanmean(kp, axis=0) if np.isfinite(kp).any() else np.zeros(3)
-            if self.states:
-                prev = self.sm.point(keys.joint_key(s, 0, self.states[-1][0]))
-                fill = prev if prev is not None else fill
-            kp0 = np.where(np.isfinite(kp), kp, fill)
-        else:
-            kp0 = kp
-        jitter = 1e-3 * np.sin(np.arange(72, dtype=float) + k).reshape(24, 3)
-        for j in range(24):
-            lk = keys.joint_key(s, j, k)
-            values.insert(lk, kp0[j] + jitter[j])
-            stamps[lk] = t
-        rng = float(np.linalg.norm(np.nan_to_num(kp0[0, :2])))
-        sig = F.lidar_sigma_m(lo.conf, np.full(24, rng), np.full(24, lo.num_points), p)
-        sig = np.where(np.isfinite(kp[:, 0]), sig, np.inf)
-        F.add_lidar_priors(graph, s, np.array([k]), kp[None], sig[None], self.noise)
-        d = np.linalg.norm(kp[[b for _, b in _BONES]] - kp[[a for a, _ in _BONES]], axis=-1)
-        okb = (lo.conf[[a for a, _ in _BONES]] > 0.3) & (lo.conf[[b for _, b in _BONES]] > 0.3)
-        self.bone_hist.append(np.where(okb, d, np.nan))
-        if len(self.states) >= 2:
-            (k0, t0), (k1, t1) = self.states[-2], self.states[-1]
-            sig_acc = p.joint_smoothness.sigma_per_joint()
-            for j in range(24):
-                graph.add(F.constant_velocity_factor(keys.joint_key(s, j, k0), keys.joint_key(s, j, k1),
-                                                     keys.joint_key(s, j, k), (t0, t1, t),
-                                                     float(sig_acc[j])))
-        if p.bones.enabled and len(self.bone_hist) >= 3:
-            with np.errstate(all="ignore"):
-                lengths = np.nanmedian(np.stack(self.bone_hist), axis=0)
-            F.add_bone_lengths(graph, s, np.array([k]), lengths, _BONES, p.bones.sigma_m, self.noise)
-        for wTc, K, smpl_idx, offset_m, kpc, d in cams:
-            cam = gtsam.PinholeCameraCal3_S2(gtsam.Pose3(wTc), gtsam.Cal3_S2(
-                K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]))
-            depth = (kp0[smpl_idx] - wTc[:3, 3]) @ wTc[:3, 2]
-            # a triangulation factor measures the joint itself: the landmark's offset from
-            # it inflates the sigma, and face points (offset > 5 cm) are left out
-            dn = np.linalg.norm(np.nan_to_num(d), axis=-1)
-            ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & (depth > 0.3) & (dn < 0.05)
-            sp = F.reprojection_sigma_px(kpc[:, 2], np.hypot(offset_m, dn), depth, K[0, 0], p)
-            for m in np.flatnonzero(ok):
-                graph.add(gtsam.TriangulationFactorCal3_S2(
-                    cam, kpc[m, :2], self.noise.robust_px(float(sp[m])),
-                    keys.joint_key(s, int(smpl_idx[m]), k)))
-        self.sm.update(graph, values, stamps)
-        self.states.append((k, t))
-
-    def estimate(self, k: int) -> np.ndarray | None:
-        vals = [self.sm.point(keys.joint_key(self.slot, j, k)) for j in range(24)]
-        if any(v is None for v in vals):
-            return None
-        return np.stack(vals)
-
-    def window(self) -> list[int]:
-        return [k for k, _ in self.states if self.sm.contains(keys.joint_key(self.slot, 0, k))]
-
-
-class _PersonStage:
-    """All person smoothers of one process."""
-
-    def __init__(self, params: GraphParams, online: OnlineParams):
-        self.params, self.online = params, online
-        self.tracks: dict[int, _PersonTrack] = {}
-        self.last_seen: dict[int, float] = {}
-
-    def step(self, k: int, t: float, lag_k: int, lidar: dict[int, LidarObs],
-             cams: dict[int, list]) -> tuple[dict, dict]:
-        newest, lagged = {}, {}
-        for tid, lo in lidar.items():
-            tr = self.tracks.get(tid)
-            if tr is None:
-                tr = self.tracks[tid] = _PersonTrack(tid % 65536, self.params, self.online)
-            lagged_est = tr.estimate(lag_k) if lag_k >= 0 else None
-            tr.update(k, t, lo, cams.get(tid, []))
-            self.last_seen[tid] = t
-            e = tr.estimate(k)
-            if e is not None:
-                newest[tid] = e
-            # the state at lag_k is final once it leaves the window
-            e_lag = tr.estimate(lag_k) if lag_k >= 0 else None
-            if e_lag is None and lagged_est is not None:
-                e_lag = lagged_est
-            if e_lag is not None:
-                lagged[tid] = e_lag
-        for tid in [x for x, ts in self.last_seen.items() if t - ts > 2 * self.online.lag_s]:
-            self.tracks.pop(tid, None)
-            self.last_seen.pop(tid, None)
-        return newest, lagged
-
-    def flush(self) -> dict[int, dict[int, np.ndarray]]:
-        """Final estimates of every state still in a window: track id -> {k: (24, 3)}."""
-        out: dict[int, dict[int, np.ndarray]] = {}
-        for tid, tr in self.tracks.items():
-            for k in tr.window():
-                e = tr.estimate(k)
-                if e is not None:
-                    out.setdefault(tid, {})[k] = e
-        return out
-
-
-def lidar_split(params: GraphParams, common: bool) -> tuple[float, float]:
-    """The LiDAR error split as the offline graph splits it (its absolute prior and bone
-    vectors): the fraction of a joint's sigma that is its own (the bone vectors' sigma is
-    that of a difference of two joints) and the per-axis sigma (m) of the part common to
-    the person; (1, 0) when ``common`` is off or the graph has no bone vectors."""
-    lid = params.lidar
-    if not common or lid.bone_vector_sigma_m <= 0:
-        return 1.0, 0.0
-    rel = min(1.0, lid.bone_vector_sigma_m / math.sqrt(2.0) / lid.sigma_m)
-    return rel, lid.sigma_m * math.sqrt(1.0 - rel ** 2)
-
-
-class _KalmanStage:
-    """All people in one vectorised ``KalmanBank``; same interface as ``_PersonStage``."""
-
-    BONE_REFRESH_FRAMES = 5
-
-    def __init__(self, params: GraphParams, online: OnlineParams):
-        self.params, self.online = params, online
-        # the graph's sigma is that of a 3-state second difference / dt^2; under white-noise
-        # acceleration of density q its variance is (2 / 3) q / dt: convert to the density
-        dt = 1.0 / online.rate_hz
-        density = params.joint_smoothness.sigma_per_joint() * np.sqrt(1.5 * dt)
-        # the LiDAR error split as the offline graph splits it: relative (the bone
-        # vectors' sigma is that of a difference of two joints) and common to the person
-        self.rel_frac, common = lidar_split(params, online.lidar_common)
-        kp = KalmanParams(sigma_accel_mps2=tuple(density.tolist()),
-                          huber_k=params.reprojection.huber_k, max_gap_s=online.lag_s,
-                          bone_sigma_m=params.bones.sigma_m, lidar_common_sigma_m=common,
-                          lidar_common_corr_time_s=online.lidar_common_corr_time_s)
-        self.bank = KalmanBank(kp, max(1, int(round(online.lag_s * online.rate_hz))))
-        self.bone_hist: dict[int, deque] = {}
-        self.bone_cache: dict[int, np.ndarray] = {}
-        self.bone_count: dict[int, int] = {}
-
-    def step(self, k, t, lag_k, lidar, cams):
-        p = self.params
-        lid_in, cam_in = {}, {}
-        for tid, lo in lidar.items():
-            kp0 = _finite0(lo.kp)
-            rng = float(np.linalg.norm(kp0[0, :2]))
-            sig = F.lidar_sigma_m(lo.conf, np.full(24, rng), np.full(24, lo.num_points), p)
-            lid_in[tid] = (lo.kp, np.where(np.isfinite(lo.kp[:, 0]), sig * self.rel_frac, np.inf))
-            lst = []
-            for wTc, K, smpl_idx, offset_m, kpc, d in cams.get(tid, []):
-                d0 = _finite0(d)
-                X = kp0[smpl_idx] + d0
-                depth = (X - wTc[:3, 3]) @ wTc[:3, 2]
-                ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & \
-                    (depth > 0.3) & np.isfinite(d[:, 0])
-                sp = F.reprojection_sigma_px(kpc[:, 2], offset_m, depth, K[0, 0], p)
-                lst.append((wTc, K, smpl_idx, kpc[:, :2], np.where(ok, sp, np.inf), d0))
-            cam_in[tid] = lst
-        lengths = self._bone_lengths(lidar) if p.bones.enabled else None
-        self.bank.step(k, t, lid_in, cam_in, lengths, _BONES)
-        newest = {tid: x for tid, x in self.bank.newest().items() if tid in lidar}
-        lagged = {}
-        if lag_k >= 0:
-            for kk, d in self.bank.smoothed():
-                if kk == lag_k:
-                    lagged = d
-                    break
-        return newest, lagged
-
-    def _bone_lengths(self, lidar: dict[int, LidarObs]) -> dict[int, np.ndarray]:
-        """Running bias-corrected bone lengths (see graph.problem.bone_lengths_m)."""
-        a = np.array([b[0] for b in _BONES])
-        c = np.array([b[1] for b in _BONES])
-        out = {}
-        for tid, lo in lidar.items():
-            h = self.bone_hist.setdefault(tid, deque(maxlen=self.online.bone_history))
-            d = np.linalg.norm(lo.kp[c] - lo.kp[a], axis=-1)
-            ok = (lo.conf[a] > 0.3) & (lo.conf[c] > 0.3) & np.isfinite(d)
-            h.append(np.where(ok, d, np.nan))
-            n_seen = self.bone_count[tid] = self.bone_count.get(tid, 0) + 1
-            if len(h) < 10:
-                continue
-            # lengths move slowly: refresh the running estimate every few frames
-            if tid in self.bone_cache and n_seen % self.BONE_REFRESH_FRAMES:
-                out[tid] = self.bone_cache[tid]
-                continue
-            D = np.stack(h)
-            with np.errstate(all="ignore"):
-                import warnings
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    med = _nanmedian0(D)
-                    n = np.isfinite(D).sum(0)
-                    mean = np.where(n > 0, np.where(np.isfinite(D), D, 0.0).sum(0) / np.maximum(n, 1), np.nan)
-                    mean2 = np.where(n > 0, np.where(np.isfinite(D), D * D, 0.0).sum(0) / np.maximum(n, 1), np.nan)
-                    # nanmean(D^2) - 3 nanvar(D), nanvar = mean of squares minus squared mean
-                    L2 = mean2 - 3 * (mean2 - mean * mean)
-            out[tid] = self.bone_cache[tid] = np.sqrt(np.maximum(L2, (0.5 * med) ** 2))
-        for tid in [t for t in self.bone_hist if t not in self.bank.slot_of and t not in lidar]:
-            del self.bone_hist[tid]
-            self.bone_cache.pop(tid, None)
-            self.bone_count.pop(tid, None)
-        return out
-
-    def flush(self):
-        out: dict[int, dict[int, np.ndarray]] = {}
-        for kk, d in self.bank.smoothed():
-            for tid, x in d.items():
-                out.setdefault(tid, {})[kk] = x
-        return out
-
-
-def _worker(conn, params: GraphParams, online: OnlineParams) -> None:
-    stage = _PersonStage(params, online)
-    while True:
-        msg = conn.recv()
-        if msg is None:
-            conn.close()
-            return
-        if msg[0] == "flush":
-            conn.send(stage.flush())
-            continue
-        _, k, t, lag_k, lidar, cams = msg
-        conn.send(stage.step(k, t, lag_k, lidar, cams))
-
-
 # --- the estimator -------------------------------------------------------------------------
 
 class OnlineEstimator:
@@ -530,24 +180,24 @@ class OnlineEstimator:
     def __init__(self, params: GraphParams = GraphParams(), online: OnlineParams = OnlineParams()):
         self.params, self.online = params, online
         self.resect_split = lidar_split(params, online.resect_lidar_common)
-        self.cameras: dict[str, _CameraTrack] = {}
+        self.cameras: dict[str, CopiesCameraSmoother] = {}
         self.pending: deque[FrameInput] = deque()
         self.lag_frames: int | None = None
         self._pipes = []
         self._procs = []
         self._local = None
         if online.person_backend == "kalman":
-            self._local = _KalmanStage(params, online)
+            self._local = KalmanPersonStage(params, online)
         elif online.workers > 0:
             ctx = mp.get_context("fork")
             for _ in range(online.workers):
                 a, b = ctx.Pipe()
-                pr = ctx.Process(target=_worker, args=(b, params, online), daemon=True)
+                pr = ctx.Process(target=person_worker, args=(b, params, online), daemon=True)
                 pr.start()
                 self._pipes.append(a)
                 self._procs.append(pr)
         else:
-            self._local = _PersonStage(params, online)
+            self._local = Isam2PersonStage(params, online)
 
     def __enter__(self):
         return self
@@ -567,7 +217,7 @@ class OnlineEstimator:
 
     def _camera_index(self, cid: str) -> int:
         if cid not in self.cameras:
-            cls = CameraSmootherPnP if self.online.camera_backend == "pnp" else _CameraTrack
+            cls = CameraSmootherPnP if self.online.camera_backend == "pnp" else CopiesCameraSmoother
             self.cameras[cid] = cls(len(self.cameras), self.params, self.online.lag_s,
                                     self.online.relinearize_threshold)
         return self.cameras[cid].c
@@ -587,10 +237,10 @@ class OnlineEstimator:
             J = np.stack([lo.kp for lo in los])                               # (n, 24, 3)
             X = cam.landmarks_many(J)                                         # (n, M, 3)
             conf_l = np.stack([lo.conf for lo in los])[:, cam.smpl_idx]       # (n, M)
-            depth = (_finite0(X) - init[:3, 3]) @ init[:3, 2]
+            depth = (finite0(X) - init[:3, 3]) @ init[:3, 2]
             ok = (kp[..., 2] >= p.reprojection.min_conf) & np.isfinite(kp[..., 0]) & \
                 np.isfinite(X[..., 0]) & (conf_l >= p.lidar.min_conf) & (depth > 0.3)
-            rng = np.linalg.norm(_finite0(J[:, 0, :2]), axis=-1)              # (n,)
+            rng = np.linalg.norm(finite0(J[:, 0, :2]), axis=-1)              # (n,)
             npts = np.array([lo.num_points for lo in los], float)
             M = X.shape[1]
             sl = F.lidar_sigma_m(conf_l, np.repeat(rng[:, None], M, 1),

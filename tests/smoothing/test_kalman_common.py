@@ -63,7 +63,7 @@ def test_inv3_is_the_inverse():
 def test_nanmedian_by_sorting_equals_numpy():
     import warnings
 
-    from freecap_graph.smoothing.online import _nanmedian0
+    from freecap_graph.smoothing.kalman_stage import nanmedian0 as _nanmedian0
     rng = np.random.default_rng(4)
     for n in (1, 2, 7, 50):
         D = rng.normal(size=(n, 23))
