@@ -284,13 +284,28 @@ def add_camera_chain(graph, c: int, k_idx: np.ndarray, t_s: np.ndarray,
     return n
 
 
+def camera_wnoa_qc(params: GraphParams) -> np.ndarray:
+    """(6,) acceleration power spectral density of the camera motion model ([rot; trans])."""
+    cs = params.camera_smoothness
+    return np.array([math.radians(cs.sigma_accel_rot_deg_per_s2) ** 2] * 3
+                    + [cs.sigma_accel_trans_mps2 ** 2] * 3)
+
+
+def camera_wnoa_factor(c: int, k0: int, t0: float, k1: int, t1: float,
+                       qc: np.ndarray) -> gtsam.WnoaMotionFactorPose3:
+    """Camera c's constant-velocity factor between states k0 and k1 (pose and twist keys)."""
+    return gtsam.WnoaMotionFactorPose3(
+        gtsam.StateData(keys.camera_key(c, int(k0)), keys.camera_velocity_key(c, int(k0)),
+                        float(t0)),
+        gtsam.StateData(keys.camera_key(c, int(k1)), keys.camera_velocity_key(c, int(k1)),
+                        float(t1)), qc)
+
+
 def add_camera_wnoa(graph, values: gtsam.Values, c: int, k_idx: np.ndarray, t_s: np.ndarray,
                     wTc: np.ndarray, params: GraphParams) -> int:
     """Constant-velocity (white-noise-on-acceleration) chain over camera c's states; inserts
     the twist states, initialised from finite differences of ``wTc``."""
-    cs = params.camera_smoothness
-    q = np.array([math.radians(cs.sigma_accel_rot_deg_per_s2) ** 2] * 3
-                 + [cs.sigma_accel_trans_mps2 ** 2] * 3)
+    q = camera_wnoa_qc(params)
     poses = [gtsam.Pose3(wTc[k]) for k in k_idx]
     for i, k in enumerate(k_idx):
         a, b = (i, i + 1) if i + 1 < len(k_idx) else (i - 1, i)
@@ -302,11 +317,7 @@ def add_camera_wnoa(graph, values: gtsam.Values, c: int, k_idx: np.ndarray, t_s:
         graph.add(gtsam.PriorFactorVector(keys.camera_velocity_key(c, int(k_idx[0])), np.zeros(6),
                                           gtsam.noiseModel.Isotropic.Sigma(6, 10.0)))
     for a, b in zip(k_idx[:-1], k_idx[1:]):
-        graph.add(gtsam.WnoaMotionFactorPose3(
-            gtsam.StateData(keys.camera_key(c, int(a)), keys.camera_velocity_key(c, int(a)),
-                            float(t_s[a])),
-            gtsam.StateData(keys.camera_key(c, int(b)), keys.camera_velocity_key(c, int(b)),
-                            float(t_s[b])), q))
+        graph.add(camera_wnoa_factor(c, a, t_s[a], b, t_s[b], q))
     return max(len(k_idx) - 1, 0)
 
 

@@ -7,7 +7,6 @@ All calls to the fixed-lag smoother API go through ``smoothing/adapter.py``.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import gtsam
@@ -61,13 +60,8 @@ class CopiesCameraSmoother:
             xi = np.asarray(self.sm._values().atVector(keys.camera_velocity_key(self.c, self.last_k)))
             init = (gtsam.Pose3(prev).retract(xi * (t - self.last_t))).matrix()
             values.insert(wk, xi)
-            cs = p.camera_smoothness
-            q = np.array([math.radians(cs.sigma_accel_rot_deg_per_s2) ** 2] * 3
-                         + [cs.sigma_accel_trans_mps2 ** 2] * 3)
-            graph.add(gtsam.WnoaMotionFactorPose3(
-                gtsam.StateData(keys.camera_key(self.c, self.last_k),
-                                keys.camera_velocity_key(self.c, self.last_k), self.last_t),
-                gtsam.StateData(xk, wk, t), q))
+            graph.add(F.camera_wnoa_factor(self.c, self.last_k, self.last_t, k, t,
+                                           F.camera_wnoa_qc(p)))
         values.insert(xk, gtsam.Pose3(init))
         stamps[xk] = stamps[wk] = t
         if cam.coarse_wTc is not None:

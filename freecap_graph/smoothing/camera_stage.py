@@ -11,7 +11,6 @@ per frame instead of one per seen joint: the smoother update stays sub-milliseco
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import gtsam
@@ -202,13 +201,8 @@ class CameraSmootherPnP:
         else:
             init = self.predict(t)
             values.insert(wk, self.sm.vector(keys.camera_velocity_key(self.c, self.last_k)))
-            cs = p.camera_smoothness
-            q = np.array([math.radians(cs.sigma_accel_rot_deg_per_s2) ** 2] * 3
-                         + [cs.sigma_accel_trans_mps2 ** 2] * 3)
-            graph.add(gtsam.WnoaMotionFactorPose3(
-                gtsam.StateData(keys.camera_key(self.c, self.last_k),
-                                keys.camera_velocity_key(self.c, self.last_k), self.last_t),
-                gtsam.StateData(xk, wk, t), q))
+            graph.add(F.camera_wnoa_factor(self.c, self.last_k, self.last_t, k, t,
+                                           F.camera_wnoa_qc(p)))
         values.insert(xk, gtsam.Pose3(init))
         if coarse_wTc is not None:
             graph.add(gtsam.PriorFactorPose3(xk, gtsam.Pose3(coarse_wTc), F.camera_prior_noise(p)))
