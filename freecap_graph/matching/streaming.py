@@ -38,9 +38,9 @@ effect ``streaming.decision_delay_frames`` frames after it was due, so a ~0.1 s 
 off the per-frame path; the delay is fixed, so the stream's output never depends on how
 long a decision took, nor on where it ran (``streaming.wait_for_decisions``; a live
 capture turns it off, and a decision not back in time then takes effect at the first
-frame after it is). The clock offset is estimated the same way. Online poses are solved only for the
-camera frames nearest to a LiDAR frame (``streaming.pose_lidar_frames_only``): those are
-what a LiDAR-rate consumer uses.
+frame after it is). The clock offset is estimated the same way. Online poses are solved
+only for the camera frames nearest to a LiDAR frame (``streaming.pose_lidar_frames_only``):
+those are what a LiDAR-rate consumer uses.
 
 OptMatch runs on its frames as they arrive, so its votes are always current. At
 :meth:`StreamingPCM.finish` the decision is taken on all frames: the result equals
@@ -334,8 +334,8 @@ class StreamingPCM:
 
     def _offset_estimator(self, end: float):
         """The clock-offset estimate on the camera frames up to ``end`` and every LiDAR
-        frame so far, as a function of no arguments (to run here or in the background), and the
-        number of those camera frames."""
+        frame so far, as a function of no arguments (to run here or in the background), and
+        the number of those camera frames."""
         t_l = self._lidar.times
         n = sum(1 for r in self._pending if r[0] <= end)
         window = self._camera_people(self._pending[:n])
@@ -414,8 +414,7 @@ class StreamingPCM:
         The next frame, ``core.num_frames``, may take a re-check on the window of
         ``recheck_window_frames`` frames ending with it (inline, or in the background on a
         snapshot, a thread's or a forked child's, which later forgetting here cannot
-        reach) and reads the
-        time of the frame before it (:meth:`_is_lidar_frame`); frames before both are
+        reach) and reads the time of the frame before it (:meth:`_is_lidar_frame`); frames before both are
         freed, in steps of a tenth of the window. A camera frame at LiDAR time t is
         interpolated between the last LiDAR frame before t and the first at or after it,
         and camera frames arrive in time order, so LiDAR frames before the one preceding
