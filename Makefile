@@ -24,9 +24,11 @@ demo: setup
 	$(BIN)/freecap demo --out demo_out
 
 test: setup
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest -q
 
 test-all: setup
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest -q -m ''
 
 # Optional 2D detector for `freecap detect2d`: mediapipe==0.10.21 pins numpy<2, so it gets

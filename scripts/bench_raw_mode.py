@@ -16,7 +16,7 @@ import json
 import logging
 import time
 
-from freecap_graph.graph.bench import _cam_metrics, _joint_metrics
+from freecap_graph.bench.graph import _cam_metrics, _joint_metrics
 from freecap_graph.pipeline.frontends import apply_frontend
 from freecap_graph.pipeline.stages import PipelineParams, run_pipeline
 from freecap_graph.sim.params import load_scene_params

@@ -8,7 +8,7 @@ any SMPL-tree body model; ``freecap_graph.body.fit`` floors its standard deviati
 (``prior_min_sigma_deg``) because the procedural clips never move some joints (hands, feet
 twist), where the raw variance is ~0.
 
-The benchmark (``freecap_graph.body.bench``) uses seeds >= 1000, so it never sees these.
+The benchmark (``freecap_graph.bench.smpl``) uses seeds >= 1000, so it never sees these.
 
     .venv/bin/python scripts/build_smpl_pose_prior.py [--seeds 12] [--out PATH]
 """

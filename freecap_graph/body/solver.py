@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib.util
 import logging
 import time
 import weakref
@@ -47,9 +46,10 @@ from freecap_graph.body.fit import (
     init_from_joints,
     load_pose_prior,
 )
-from freecap_graph.config import CONFIG_DIR, load_params
+from freecap_graph.core.plugins import CheckpointError, default_checkpoint, learned_component
 from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.core.types import SmplParams
+from freecap_graph.io.config import CONFIG_DIR, load_params
 
 if TYPE_CHECKING:
     from freecap_graph.body.model import BodyModel
@@ -57,10 +57,6 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 DEFAULT_CONFIG = CONFIG_DIR / "smpl" / "default.yaml"
-
-
-class CheckpointError(ValueError):
-    """A regressor checkpoint is unreadable or does not match the body model / joints."""
 
 
 # --- parameters -------------------------------------------------------------------------
@@ -158,13 +154,9 @@ class SmplFit:
 # --- the regressor bridge (lazy import of learned/torch) --------------------------------
 
 def default_checkpoint_path(model_name: str) -> Path | None:
-    """Where the shipped checkpoint for ``model_name`` would be (None if ``learned`` is
-    not installed). Locating the package does not import it."""
-    spec = importlib.util.find_spec("learned")
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    root = Path(next(iter(spec.submodule_search_locations)))
-    return root / "checkpoints" / f"smpl_solver_{model_name}.safetensors"
+    """Where the shipped checkpoint for ``model_name`` would be (None if no plug-in
+    provides ``smpl_regressor``). Locating it does not import torch."""
+    return default_checkpoint("smpl_regressor", model_name)
 
 
 # loaded regressors per body model (weak: a model that goes away takes its entries along)
@@ -172,25 +164,24 @@ _REGRESSORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def load_regressor(checkpoint: str | Path, model: BodyModel) -> Any:
-    """Load a regressor checkpoint for ``model`` (imports ``learned`` and torch).
+    """Load a regressor checkpoint for ``model`` (imports the plug-in and torch).
 
     Returns:
         an object with ``predict(joints (F, 24, 3), points=None, stride=None) -> SmplParams``.
     Raises:
         CheckpointError: unreadable, or trained for another body model / joint convention.
-        ImportError: ``learned`` or torch is not installed.
+        ImportError: no plug-in provides ``smpl_regressor``, or torch is not installed.
     """
     per_model = _REGRESSORS.setdefault(model, {})
     key = str(Path(checkpoint).resolve())
     if key not in per_model:
-        infer = importlib.import_module("learned.smpl_solver.infer")
-        per_model[key] = infer.SmplRegressor.load(checkpoint, model)
+        per_model[key] = learned_component("smpl_regressor").load(checkpoint, model)
     return per_model[key]
 
 
 def set_regressor_threads(n: int) -> None:
     """torch intra-op threads for the regressor (imports torch)."""
-    importlib.import_module("learned.smpl_solver.infer").set_num_threads(n)
+    learned_component("smpl_regressor").set_num_threads(n)
 
 
 def resolve_regressor(regressor: Any, params: RegressorParams, model: BodyModel) -> Any:

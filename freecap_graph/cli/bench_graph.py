@@ -38,7 +38,7 @@ def register_offline_time(bench_sub) -> None:
 
 
 def run_offline_time(args) -> int:
-    from freecap_graph.graph.bench import time_offline
+    from freecap_graph.bench.graph import time_offline
     from freecap_graph.io.errors import InputError
     from freecap_graph.pipeline.config import load_pipeline_params
 
@@ -75,7 +75,7 @@ def register_online(bench_sub) -> None:
 
 
 def _common(args):
-    from freecap_graph.cli.cmd_bench import parse_seeds
+    from freecap_graph.bench.common import parse_seeds
     from freecap_graph.io.errors import InputError
     from freecap_graph.pipeline.config import load_pipeline_params
 
@@ -88,9 +88,9 @@ def _common(args):
 
 def _write(obj, path):
     from freecap_graph.io.atomic import atomic_write_text
-    from freecap_graph.pipeline.outputs import _jsonable
+    from freecap_graph.io.jsonio import to_jsonable
 
-    text = json.dumps(_jsonable(obj), indent=2)
+    text = json.dumps(to_jsonable(obj), indent=2)
     if path:
         atomic_write_text(path, text)
 
@@ -98,7 +98,7 @@ def _write(obj, path):
 def run_graph(args) -> int:
     from tqdm import tqdm
 
-    from freecap_graph.graph.bench import run_graph_benchmark
+    from freecap_graph.bench.graph import run_graph_benchmark
 
     seeds, cams, params = _common(args)
     bar = tqdm(total=len(seeds), desc="bench graph", unit="seed")
@@ -117,7 +117,7 @@ def run_graph(args) -> int:
 
 
 def run_online(args) -> int:
-    from freecap_graph.graph.bench import run_online_benchmark
+    from freecap_graph.bench.graph import run_online_benchmark
 
     seeds, cams, params = _common(args)
     out = run_online_benchmark(args.scene, args.persons, cams, args.frames, seeds, params)

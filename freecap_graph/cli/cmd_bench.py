@@ -10,35 +10,15 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 
-from freecap_graph.io.errors import InputError
+from freecap_graph.bench.common import parse_seeds
+from freecap_graph.io.jsonio import write_json
 
 logger = logging.getLogger(__name__)
 
 
-def parse_seeds(text: str) -> list[int]:
-    """``"0-19"``, ``"3"``, ``"0-4,10,12-13"`` -> list of ints (InputError if malformed)."""
-    out: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        try:
-            if "-" in part:
-                a, b = part.split("-", 1)
-                lo, hi = int(a), int(b)
-                if hi < lo:
-                    raise ValueError
-                out.extend(range(lo, hi + 1))
-            else:
-                out.append(int(part))
-        except ValueError:
-            raise InputError("--seeds", part or text, "expected N, A-B or a comma list of "
-                             "them (e.g. 0-19)") from None
-    if not out:
-        raise InputError("--seeds", text, "no seeds")
-    return out
 
 
 def register(sub) -> None:
@@ -51,17 +31,11 @@ def register(sub) -> None:
     bench_graph.register_graph(bench_sub)
     bench_graph.register_online(bench_sub)
     bench_graph.register_offline_time(bench_sub)
-    # components that land later register themselves here when present
-    for mod, fn in (("freecap_graph.body.bench", "register_bench_smpl"),
-                    ("freecap_graph.distributed.bench", "register_bench_batch")):
-        try:
-            m = __import__(mod, fromlist=[fn])
-        except ModuleNotFoundError as e:
-            if not (e.name and mod.startswith(e.name)):
-                raise
-            continue
-        if hasattr(m, fn):
-            getattr(m, fn)(bench_sub)
+    from freecap_graph.bench.batch import register_bench_batch
+    from freecap_graph.bench.smpl import register_bench_smpl
+
+    register_bench_smpl(bench_sub)
+    register_bench_batch(bench_sub)
 
 
 def _register_pcm(bench_sub) -> None:
@@ -83,23 +57,6 @@ def _register_pcm(bench_sub) -> None:
     p.set_defaults(func=run_pcm_cmd)
 
 
-def _jsonable(obj):
-    """Plain JSON types: numpy scalars and arrays converted, NaN/inf as null."""
-    import numpy as np
-
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
 
 
 def _fmt(x: float, scale: float = 1.0, nd: int = 1) -> str:
@@ -110,8 +67,7 @@ def _fmt(x: float, scale: float = 1.0, nd: int = 1) -> str:
 def run_pcm_cmd(args) -> int:
     from tqdm import tqdm
 
-    from freecap_graph.io.atomic import atomic_write_text
-    from freecap_graph.matching.bench import run_pcm_benchmark, run_pcm_scenarios
+    from freecap_graph.bench.pcm import run_pcm_benchmark, run_pcm_scenarios
     from freecap_graph.matching.params import DEFAULT_CONFIG, load_pcm_params
 
     params = load_pcm_params(args.params or DEFAULT_CONFIG)
@@ -125,7 +81,7 @@ def run_pcm_cmd(args) -> int:
 
     def write():
         if args.json:
-            atomic_write_text(args.json, json.dumps(_jsonable(result), indent=2) + "\n")
+            write_json(args.json, result)
             logger.info("wrote %s", args.json)
 
     if args.scenarios:

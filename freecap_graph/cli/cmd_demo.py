@@ -25,9 +25,9 @@ def run(args) -> int:
 
     from freecap_graph.core.types import JointEstimates
     from freecap_graph.evaluation.session_eval import evaluate_result
-    from freecap_graph.graph.offline import solve_offline
     from freecap_graph.io.atomic import atomic_write_text
     from freecap_graph.io.session import read_session, write_session
+    from freecap_graph.offline.solve import solve_offline
     from freecap_graph.pipeline.outputs import write_result
     from freecap_graph.pipeline.stages import (
         PipelineParams,

@@ -23,8 +23,8 @@ def run(args) -> int:
     from freecap_graph.export.result import read_result
     from freecap_graph.io.atomic import atomic_write_text
     from freecap_graph.io.errors import InputError
+    from freecap_graph.io.jsonio import to_jsonable
     from freecap_graph.io.session import read_session
-    from freecap_graph.pipeline.outputs import _jsonable
 
     res = read_result(args.result)
     session = read_session(args.gt, load_scans=False)
@@ -67,5 +67,5 @@ def run(args) -> int:
         if "trans_rmse_cm" in r:
             print(f"camera {cid}: ATE RMSE {r['trans_rmse_cm']:.1f} cm, median rot {r['rot_median_deg']:.2f} deg")
     if args.json:
-        atomic_write_text(args.json, json.dumps(_jsonable(metrics), indent=2))
+        atomic_write_text(args.json, json.dumps(to_jsonable(metrics), indent=2))
     return 0

@@ -36,6 +36,7 @@ from typing import Literal
 from freecap_graph.core.types import Session
 from freecap_graph.io.atomic import atomic_write_text
 from freecap_graph.io.errors import InputError
+from freecap_graph.io.jsonio import to_jsonable
 from freecap_graph.pipeline.stages import PipelineParams, PipelineResult, run_pipeline
 
 log = logging.getLogger(__name__)
@@ -236,21 +237,9 @@ def result_is_complete(result_dir: str | os.PathLike, mode: str | None = None) -
 # --- running -------------------------------------------------------------------------------
 
 def write_batch_report(report: BatchReport, path: str | os.PathLike) -> None:
-    atomic_write_text(path, json.dumps(_jsonable(report.to_json()), indent=2) + "\n")
+    atomic_write_text(path, json.dumps(to_jsonable(report.to_json()), indent=2) + "\n")
 
 
-def _jsonable(x):
-    import math
-
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if hasattr(x, "item") and not isinstance(x, (str, bytes)):  # numpy scalar
-        return _jsonable(x.item())
-    return x
 
 
 def _reason(exc: BaseException) -> str:

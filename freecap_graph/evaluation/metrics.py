@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from freecap_graph.evaluation.trajectory import _umeyama_batch, rotation_angle_deg
+from freecap_graph.evaluation.trajectory import rotation_angle_deg, umeyama_batch
 
 
 def _pair(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -111,7 +111,7 @@ def _procrustes(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarra
     x = pred.reshape(-1, P, 3)
     y = gt.reshape(-1, P, 3)
     w = (np.all(np.isfinite(x), axis=-1) & np.all(np.isfinite(y), axis=-1)).astype(float)
-    R, t, s, ok = _umeyama_batch(np.where(w[..., None] > 0, x, 0.0),
+    R, t, s, ok = umeyama_batch(np.where(w[..., None] > 0, x, 0.0),
                                  np.where(w[..., None] > 0, y, 0.0), w, with_scale=True)
     out = s[:, None, None] * np.einsum("bij,bpj->bpi", R, x) + t[:, None, :]
     out[~ok] = np.nan

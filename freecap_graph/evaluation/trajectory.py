@@ -82,13 +82,13 @@ def umeyama_alignment(src: np.ndarray, dst: np.ndarray, with_scale: bool = False
         raise ValueError(f"need at least 3 point pairs, got {src.shape[0]}")
     if not (np.all(np.isfinite(src)) and np.all(np.isfinite(dst))):
         raise ValueError("src/dst: non-finite values")
-    R, t, s, ok = _umeyama_batch(src[None], dst[None], np.ones((1, src.shape[0])), with_scale)
+    R, t, s, ok = umeyama_batch(src[None], dst[None], np.ones((1, src.shape[0])), with_scale)
     if not ok[0]:
         raise ValueError("degenerate point set: src points are collinear or coincident")
     return SimTransform(R[0], t[0], float(s[0]))
 
 
-def _umeyama_batch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_scale: bool
+def umeyama_batch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_scale: bool
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Weighted Umeyama for a batch.
 

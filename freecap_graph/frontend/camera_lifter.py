@@ -1,33 +1,29 @@
 """The learned camera-side lifter (WHAM-like), reached through a lazy bridge.
 
 ``lift_camera_people(people)`` replaces a camera's ``body_pose`` (e.g. a detector's, or
-the simulator's stand-in) with the output of ``learned.lifter`` on its 2D keypoint tracks.
-This module imports ``learned`` (and so torch) only when called.
+the simulator's stand-in) with the output of the plug-in component ``lifter``
+(``core.plugins``) on its 2D keypoint tracks. The component (and torch) loads when called.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import importlib.util
 from pathlib import Path
 from typing import Any
 
+from freecap_graph.core.plugins import default_checkpoint, learned_component
 from freecap_graph.core.types import CameraPeople
 
 _LIFTERS: dict[str, Any] = {}
 
 
 def default_checkpoint_path() -> Path | None:
-    """Where the shipped checkpoint would be (None if ``learned`` is not installed)."""
-    spec = importlib.util.find_spec("learned")
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    return Path(next(iter(spec.submodule_search_locations))) / "checkpoints" / "lifter_anny24.safetensors"
+    """Where the shipped checkpoint would be (None if no plug-in provides ``lifter``)."""
+    return default_checkpoint("lifter", "anny24")
 
 
 def load_lifter(checkpoint: str | Path | None = None) -> Any:
-    """A loaded ``learned.lifter.infer.BodyPoseLifter`` (cached per file).
+    """A loaded ``lifter`` (cached per file).
 
     Raises:
         CheckpointError: the file is missing, unreadable or does not fit.
@@ -35,10 +31,10 @@ def load_lifter(checkpoint: str | Path | None = None) -> Any:
     """
     path = Path(checkpoint) if checkpoint is not None else default_checkpoint_path()
     if path is None:
-        raise ImportError("learned.lifter is not installed (it needs torch)")
+        raise ImportError("the learned lifter is not installed (it needs torch)")
     key = str(path.resolve())
     if key not in _LIFTERS:
-        _LIFTERS[key] = importlib.import_module("learned.lifter.infer").BodyPoseLifter.load(path)
+        _LIFTERS[key] = learned_component("lifter").load(path)
     return _LIFTERS[key]
 
 

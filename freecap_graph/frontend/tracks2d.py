@@ -34,9 +34,9 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
 
-from freecap_graph.config import load_params
 from freecap_graph.core.skeleton import NUM_BODY_POSE_JOINTS, get_convention
 from freecap_graph.core.types import CameraPeople
+from freecap_graph.io.config import load_params
 from freecap_graph.io.keypoints2d import Detection2D, Keypoints2DSequence
 
 logger = logging.getLogger(__name__)

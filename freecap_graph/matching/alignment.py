@@ -81,7 +81,7 @@ class KeypointLayout:
         return KeypointLayout(src, smpl, perm[src])
 
 
-def _interp_lidar(t_l: np.ndarray, values: np.ndarray, valid: np.ndarray, t_c: np.ndarray,
+def interp_lidar(t_l: np.ndarray, values: np.ndarray, valid: np.ndarray, t_c: np.ndarray,
                   max_gap_s: float, max_span_s: float) -> np.ndarray:
     """Per-element linear interpolation of LiDAR values at camera times.
 
@@ -179,7 +179,7 @@ def align_camera_frames(lidar: LidarPeople, people: CameraPeople,
 
     kp = lidar.keypoints_w
     kvalid = np.isfinite(kp).all(axis=-1) & (lidar.keypoint_conf >= params.keypoints.min_conf_3d)
-    X24 = _interp_lidar(t_l, kp, kvalid, t_c, gap, params.timing.max_interp_span_s)
+    X24 = interp_lidar(t_l, kp, kvalid, t_c, gap, params.timing.max_interp_span_s)
     X = X24[:, :, layout.smpl_idx]
     bp_valid = np.isfinite(lidar.body_pose).all(axis=(-1, -2))
     lidar_bp = _nearest_lidar(t_l, lidar.body_pose, bp_valid, t_c, gap)

@@ -32,9 +32,9 @@ import numpy as np
 
 from freecap_graph.matching.optmatch import (
     FrameInputs,
-    _frame_similarity,
     cost_matrices,
     focal_px,
+    frame_similarity,
     optmatch_frame,
 )
 from freecap_graph.matching.params import PcmParams
@@ -71,7 +71,7 @@ def pose_frame(fi: FrameInputs, params: PcmParams) -> set[Pair]:
     """``Pose``: Hungarian on this frame's body-pose cosine similarity."""
     if len(fi.lidar_ids) == 0 or len(fi.camera_ids) == 0:
         return set()
-    S = _frame_similarity(fi)
+    S = frame_similarity(fi)
     S = np.where(S < -1.5, np.nan, S)
     rows, cols = hungarian(-S, -params.similarity.min_cosine)
     return _pairs(fi, rows, cols)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from freecap_graph.core.types import CameraPeople, LidarPeople
-from freecap_graph.matching.alignment import _interp_lidar
+from freecap_graph.matching.alignment import interp_lidar
 from freecap_graph.matching.params import PcmParams
 from freecap_graph.matching.similarity import (
     SIM_QUANTUM,
@@ -85,7 +85,7 @@ def shift_camera(people: CameraPeople, offset_s: float) -> CameraPeople:
 def _similarity_sums(lidar: LidarPeople, bp_valid, t_c: np.ndarray, cam_unit: np.ndarray,
                      params: PcmParams, offset: float):
     """Quantised similarity sums and counts (P, M) with LiDAR poses at t_c + offset."""
-    bp = _interp_lidar(lidar.timestamps_s, lidar.body_pose, bp_valid, t_c + offset,
+    bp = interp_lidar(lidar.timestamps_s, lidar.body_pose, bp_valid, t_c + offset,
                        params.timing.max_gap_s, params.timing.max_interp_span_s)
     sim, valid = frame_cosine_similarity(normalise_body_pose(bp), cam_unit)
     return quantise_sum(sim, valid)

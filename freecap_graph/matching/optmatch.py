@@ -230,7 +230,7 @@ def _greedy_scores(C: np.ndarray, max_cost: float, n_possible: int) -> np.ndarra
     return total + max_cost * (n_possible - cnt)
 
 
-def _frame_similarity(fi: FrameInputs) -> np.ndarray:
+def frame_similarity(fi: FrameInputs) -> np.ndarray:
     """(p, m) cosine similarity of body poses at this frame; -2 where unknown."""
     lu = normalise_body_pose(fi.lidar_bp)
     cu = normalise_body_pose(fi.camera_bp)
@@ -293,7 +293,7 @@ def optmatch_frame(fi: FrameInputs, K: np.ndarray, params: PcmParams,
     if lidar_subset is not None:
         keep = lidar_subset[ci]
         ci, cj = ci[keep], cj[keep]
-    sim = _frame_similarity(fi)[ci, cj]
+    sim = frame_similarity(fi)[ci, cj]
     order = np.argsort(-sim, kind="stable")[:om.max_proposals]
     Rs, ts = [], []
     for k in order.tolist():

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Literal
 
-from freecap_graph.config import CONFIG_DIR, load_params
+from freecap_graph.io.config import CONFIG_DIR, load_params
 
 DEFAULT_CONFIG = CONFIG_DIR / "matching" / "pcm.yaml"
 

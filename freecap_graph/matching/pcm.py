@@ -96,13 +96,13 @@ from freecap_graph.matching.optmatch import (
 from freecap_graph.matching.params import PcmParams
 from freecap_graph.matching.posing import FramePoses, frame_poses, project_per_frame
 from freecap_graph.matching.similarity import (
-    _compatible,
     assign_tracks,
     frame_cosine_similarity,
     mean_similarity,
     mirror_unit_pose,
     normalise_body_pose,
     overlap_frames,
+    pair_compatible,
     paired_cosine_similarity,
     quantise_sum,
 )
@@ -1122,7 +1122,7 @@ class PcmCore:
         for (a, b), cands, _ in order:
             k = ci[b]
             rest = out - {(li[a], k)} if a is not None else out
-            alts = [q for q in cands if _compatible(li[q], k, rest, ovl_l, ovl_c)]
+            alts = [q for q in cands if pair_compatible(li[q], k, rest, ovl_l, ovl_c)]
             if len(alts) < (2 if a is not None else 1) or (a is not None and alts[0] != a):
                 continue
             ar = np.array([li[q] for q in alts])

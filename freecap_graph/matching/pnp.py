@@ -27,7 +27,7 @@ from freecap_graph.matching.params import PnpParams
 
 logger = logging.getLogger(__name__)
 
-_LM_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 10, 1e-9)
+LM_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 10, 1e-9)
 _FLAGS = {"sqpnp": cv2.SOLVEPNP_SQPNP, "epnp": cv2.SOLVEPNP_EPNP}
 
 
@@ -170,7 +170,7 @@ def solve_pnp(X_w: np.ndarray, x_px: np.ndarray, K: np.ndarray, params: PnpParam
         if not ok:
             return _fail(PnpStatus.FAILED, n)
         if params.refine_lm if refine is None else refine:
-            rvec, tvec = cv2.solvePnPRefineLM(X, x, K, None, rvec, tvec, _LM_CRITERIA)
+            rvec, tvec = cv2.solvePnPRefineLM(X, x, K, None, rvec, tvec, LM_CRITERIA)
     except cv2.error as e:  # OpenCV asserts on some degenerate configurations
         logger.debug("PnP failed: %s", e)
         return _fail(PnpStatus.FAILED, n)

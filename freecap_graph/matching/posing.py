@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from freecap_graph.matching.params import PcmParams
-from freecap_graph.matching.pnp import _LM_CRITERIA, PnpStatus, solve_pnp
+from freecap_graph.matching.pnp import LM_CRITERIA, PnpStatus, solve_pnp
 
 STATUS_CODES = (PnpStatus.OK, PnpStatus.TOO_FEW_POINTS, PnpStatus.DEGENERATE, PnpStatus.FAILED)
 _CODE = {s: i for i, s in enumerate(STATUS_CODES)}
@@ -129,7 +129,7 @@ class _Batch:
             try:
                 rvec, tvec = cv2.solvePnPRefineLM(np.ascontiguousarray(X),
                                                   np.ascontiguousarray(x), self.K, None, rvec,
-                                                  t0.reshape(3, 1).copy(), _LM_CRITERIA)
+                                                  t0.reshape(3, 1).copy(), LM_CRITERIA)
             except cv2.error:
                 return 0, R0, t0
             R, _ = cv2.Rodrigues(rvec)

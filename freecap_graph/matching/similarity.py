@@ -182,7 +182,7 @@ def overlap_frames(presence_a: np.ndarray, presence_b: np.ndarray) -> np.ndarray
     return presence_a.astype(np.int64) @ presence_b.astype(np.int64).T
 
 
-def _compatible(p: int, m: int, pairs: set, ovl_l: np.ndarray, ovl_c: np.ndarray) -> bool:
+def pair_compatible(p: int, m: int, pairs: set, ovl_l: np.ndarray, ovl_c: np.ndarray) -> bool:
     """(p, m) may join ``pairs``: no partner of p overlaps m, no partner of m overlaps p."""
     for q, n in pairs:
         if q == p and (n == m or ovl_c[m, n]):
@@ -266,12 +266,12 @@ def assign_tracks(cost: np.ndarray, max_cost: float, lidar_presence: np.ndarray,
             for q in np.argsort(cost[:, m], kind="stable").tolist():
                 if not cost[q, m] < min(cost[p, m], max_cost):
                     break
-                if _compatible(q, m, rest, ovl_l, ovl_c):
+                if pair_compatible(q, m, rest, ovl_l, ovl_c):
                     return rest | {(q, m)}
             for n in np.argsort(cost[p, :], kind="stable").tolist():
                 if not cost[p, n] < min(cost[p, m], max_cost):
                     break
-                if _compatible(p, n, rest, ovl_l, ovl_c):
+                if pair_compatible(p, n, rest, ovl_l, ovl_c):
                     return rest | {(p, n)}
         return None
 

@@ -6,12 +6,12 @@ from pathlib import Path
 
 import yaml
 
-from freecap_graph.config import CONFIG_DIR, load_params
-from freecap_graph.graph.chunked import ChunkParams
-from freecap_graph.graph.params import GraphParams
+from freecap_graph.factors.params import GraphParams
+from freecap_graph.io.config import CONFIG_DIR, load_params
 from freecap_graph.io.errors import InputError
+from freecap_graph.offline.chunked import ChunkParams
+from freecap_graph.online.inputs import OnlineParams
 from freecap_graph.pipeline.stages import PipelineParams
-from freecap_graph.smoothing.online import OnlineParams
 
 DEFAULT_PIPELINE = CONFIG_DIR / "pipeline" / "default.yaml"
 

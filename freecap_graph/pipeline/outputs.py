@@ -23,6 +23,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from freecap_graph.io.atomic import atomic_savez, atomic_write_text
+from freecap_graph.io.jsonio import to_jsonable
 
 RESULT_MANIFEST = "result.json"
 RESULT_FORMAT = "freecap-result"
@@ -96,10 +97,10 @@ def write_result(result, session, out_dir: str | Path, report: dict | None = Non
         atomic_savez(out / "latency.npz", latency_ms=result.latency_ms)
         files.append("latency.npz")
     rep = {"session": session.name, "mode": result.mode, "timings_s": result.timings_s,
-           "graph_stats": _jsonable(result.graph_stats)}
+           "graph_stats": to_jsonable(result.graph_stats)}
     if report:
         rep["metrics"] = report
-    atomic_write_text(out / "report.json", json.dumps(_jsonable(rep), indent=2))
+    atomic_write_text(out / "report.json", json.dumps(to_jsonable(rep), indent=2))
     atomic_write_text(out / "report.md", report_markdown(rep))
     files += ["report.json", "report.md"]
     manifest = {"format": RESULT_FORMAT, "version": RESULT_VERSION, "session": session.name,
@@ -108,18 +109,6 @@ def write_result(result, session, out_dir: str | Path, report: dict | None = Non
     return out
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return None if not np.isfinite(x) else float(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    return x
 
 
 def report_markdown(rep: dict) -> str:
@@ -176,7 +165,7 @@ def write_windows_result(stitched, results, out_dir: str | Path, name: str = "wi
         rep["metrics"] = {"joints": {"mpjpe_ps_mm": stitched.mpjpe_ps_mm,
                                      "mpjpe_pst_mm": stitched.mpjpe_pst_mm,
                                      "coverage": stitched.coverage}}
-    atomic_write_text(out / "report.json", json.dumps(_jsonable(rep), indent=2))
+    atomic_write_text(out / "report.json", json.dumps(to_jsonable(rep), indent=2))
     atomic_write_text(out / "report.md", report_markdown(rep))
     files += ["report.json", "report.md"]
     atomic_write_text(out / "result.json", json.dumps({"mode": "offline_windows", "files": files},

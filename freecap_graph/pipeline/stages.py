@@ -16,13 +16,14 @@ from typing import Literal
 import numpy as np
 
 from freecap_graph.core.types import Association, CameraTrajectory, JointEstimates, Session
-from freecap_graph.graph.chunked import ChunkParams, MapFn, plan_chunks, solve_chunked
-from freecap_graph.graph.offline import GraphSolution, build_people, solve_offline
-from freecap_graph.graph.params import CameraPrior, GraphParams
-from freecap_graph.graph.problem import GraphProblem, build_problem
-from freecap_graph.graph.timing import interpolate_poses
+from freecap_graph.factors.params import CameraPrior, GraphParams
+from freecap_graph.factors.problem import GraphProblem, build_problem
+from freecap_graph.factors.timing import interpolate_poses
 from freecap_graph.io.errors import InputError
-from freecap_graph.smoothing.online import OnlineParams, frames_from_problem, run_online
+from freecap_graph.offline.chunked import ChunkParams, MapFn, plan_chunks, solve_chunked
+from freecap_graph.offline.solve import GraphSolution, build_people, solve_offline
+from freecap_graph.online.estimator import frames_from_problem, run_online
+from freecap_graph.online.inputs import OnlineParams
 
 log = logging.getLogger(__name__)
 
@@ -39,9 +40,9 @@ class PipelineParams:
     smpl: object | None = None  # body.solver.SmplSolverParams; None = its defaults
     run_smpl: bool = True
     body_model: str = "anny24"
-    uncertainty: bool = False  # offline per-joint marginal sigmas (graph/uncertainty.py; slow)
+    uncertainty: bool = False  # offline per-joint marginal sigmas (offline/uncertainty.py; slow)
     # offline: sessions longer than chunking.chunk_s are solved as overlapping chunks and
-    # stitched (graph/chunked.py), so memory stays flat in session length; None: one solve
+    # stitched (offline/chunked.py), so memory stays flat in session length; None: one solve
     chunking: ChunkParams | None = field(default_factory=ChunkParams)
 
 
@@ -169,7 +170,7 @@ def oracle_params(params: GraphParams) -> GraphParams:
     return dataclasses.replace(params, camera_prior=CameraPrior(sigma_rot_deg=1e-3, sigma_trans_m=1e-4))
 
 
-def _trajectories(session: Session, problem, camera_ids, wTc_states, valid_states,
+def camera_trajectories_from_states(session: Session, problem, camera_ids, wTc_states, valid_states,
                   offs) -> tuple[dict, dict]:
     """Camera poses at the camera's own frames (interpolated) and on the state grid.
     ``problem`` only needs ``timestamps_s``."""
@@ -225,10 +226,10 @@ def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineP
                 problem, params.graph, progress=(lambda it, e: progress(1)) if progress else None,
                 people=people)
         joints = JointEstimates(problem.timestamps_s, problem.track_ids, sol.joints_w)
-        at_cam, at_states = _trajectories(session, problem, cids, sol.camera_wTc, sol.camera_valid, offs)
+        at_cam, at_states = camera_trajectories_from_states(session, problem, cids, sol.camera_wTc, sol.camera_valid, offs)
         stats = dict(sol.stats)
         if params.uncertainty:
-            from freecap_graph.graph.uncertainty import joint_sigmas_m
+            from freecap_graph.offline.uncertainty import joint_sigmas_m
 
             t0 = time.perf_counter()
             stats["joint_sigma_m"] = joint_sigmas_m(problem, sol, params.graph)
@@ -239,7 +240,7 @@ def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineP
                      params.graph, online, progress=progress)
     joints = JointEstimates(problem.timestamps_s, problem.track_ids, res.joints_w)
     newest = JointEstimates(problem.timestamps_s, problem.track_ids, res.joints_newest_w)
-    at_cam, at_states = _trajectories(session, problem, cids, res.camera_wTc, res.camera_valid, offs)
+    at_cam, at_states = camera_trajectories_from_states(session, problem, cids, res.camera_wTc, res.camera_valid, offs)
     return joints, newest, at_cam, at_states, res.latency_ms, dict(res.stats)
 
 
@@ -264,7 +265,7 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
         lp = session.lidar_people
         joints = JointEstimates(lp.timestamps_s, lp.track_ids, res.joints_w)
         newest = JointEstimates(lp.timestamps_s, lp.track_ids, res.joints_newest_w)
-        at_cam, at_states = _trajectories(session, lp, res.camera_ids, res.camera_wTc,
+        at_cam, at_states = camera_trajectories_from_states(session, lp, res.camera_ids, res.camera_wTc,
                                           res.camera_valid, offs)
         stats = dict(res.stats, camera_join_frame=st.camera_join_frame,
                      association_changes=st.association_changes)

@@ -31,17 +31,10 @@ import numpy as np
 from freecap_graph.body.keypoints import keypoint_model
 from freecap_graph.core.forked import can_fork
 from freecap_graph.core.types import CameraPeople, CameraStream, LidarPeople, Session
-from freecap_graph.graph.params import GraphParams
-from freecap_graph.graph.timing import interpolate_keypoints
-from freecap_graph.smoothing.online import (
-    CameraObs,
-    FrameInput,
-    LidarObs,
-    OnlineEstimator,
-    OnlineParams,
-    OnlineResult,
-    OutputCollector,
-)
+from freecap_graph.factors.params import GraphParams
+from freecap_graph.factors.timing import interpolate_keypoints
+from freecap_graph.online.estimator import OnlineEstimator, OnlineResult, OutputCollector
+from freecap_graph.online.inputs import CameraObs, FrameInput, LidarObs, OnlineParams
 
 
 @dataclass

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from freecap_graph.core.types import Session
-from freecap_graph.graph.chunked import Chunk, _blend_poses, chunk_weights
+from freecap_graph.offline.chunked import Chunk, blend_poses, chunk_weights
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,7 +190,7 @@ def stitch_windows(results: Sequence[WindowResult], rate_hz: float) -> StitchedR
             more = ~first
             if more.any():
                 alpha = w[use[more]] / (acc[more] + w[use[more]])
-                cams_T[cid][g[more]] = _blend_poses(cams_T[cid][g[more]], T[use[more]], alpha)
+                cams_T[cid][g[more]] = blend_poses(cams_T[cid][g[more]], T[use[more]], alpha)
             cams_w[cid][g] += w[use]
     tracks = {}
     for t, (a, b) in span.items():

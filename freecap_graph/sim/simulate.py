@@ -143,7 +143,7 @@ def _stages(params: SceneParams, seed: int, motions: Sequence, model,
     cams = build_cameras(params.cameras, scene, params.duration_s, seed)
     ctruth = {}
     for i, c in enumerate(cams):
-        ctruth[c.camera_id] = _camera_truth(c, scene, model, poser)
+        ctruth[c.camera_id] = simulate_camera_truth(c, scene, model, poser)
         if progress is not None:
             progress("cameras", i + 1, len(cams))
     times["cameras"] = time.perf_counter() - t0
@@ -321,7 +321,7 @@ def _assemble_scans(params: SceneParams, sweeps: list[_SweepOut], lres, lidar_ti
 
 # --- camera stage -----------------------------------------------------------------------
 
-def _camera_truth(cam: SimCamera, scene: Scene, model, poser: Poser) -> CameraTruth:
+def simulate_camera_truth(cam: SimCamera, scene: Scene, model, poser: Poser) -> CameraTruth:
     P, F = len(scene.people), len(cam.times_s)
     coco = np.empty((P, F, 17, 3))
     pelvis = np.empty((P, F, 3))

@@ -19,7 +19,7 @@ import json
 from pathlib import Path
 
 from freecap_graph.body.model import BodyModel
-from freecap_graph.body.solver import CheckpointError
+from freecap_graph.core.plugins import CheckpointError
 from learned.lidar_pose.net import NUM_FRAME_FEATURES, NUM_MOTION_FEATURES, LidarPoseNet, NetConfig
 from learned.smpl_solver.checkpoint import (
     load_weights,

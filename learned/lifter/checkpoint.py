@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from freecap_graph.body.model import BodyModel
-from freecap_graph.body.solver import CheckpointError
+from freecap_graph.core.plugins import CheckpointError
 from learned.lifter.data import MIN_KEYPOINTS, NUM_FEATURES
 from learned.lifter.net import LifterNet, NetConfig
 from learned.smpl_solver.checkpoint import (

@@ -170,7 +170,7 @@ def simulate_camera_tracks(params, seed: int, motions=(), model=None,
     from freecap_graph.sim.frontends import camera_frontend
     from freecap_graph.sim.posing import Poser
     from freecap_graph.sim.scene import build_scene
-    from freecap_graph.sim.simulate import _camera_truth
+    from freecap_graph.sim.simulate import simulate_camera_truth
 
     if model is None:
         from freecap_graph.body.model import load_body_model
@@ -182,7 +182,7 @@ def simulate_camera_tracks(params, seed: int, motions=(), model=None,
         scene = perturb_scene_poses(scene, seed, perturb_sigma_rad)
     out = []
     for cam in build_cameras(params.cameras, scene, params.duration_s, seed):
-        truth = _camera_truth(cam, scene, model, poser)
+        truth = simulate_camera_truth(cam, scene, model, poser)
         people, track_person = camera_frontend(params.frontends, cam, truth, seed)
         for m, p in enumerate(track_person):
             if p >= 0:

@@ -23,7 +23,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from freecap_graph.body.model import BodyModel
-from freecap_graph.body.solver import CheckpointError
+from freecap_graph.core.plugins import CheckpointError
 from learned.smpl_solver.net import NetConfig, SmplRegressorNet
 
 FORMAT = "freecap.smpl_solver"

@@ -270,7 +270,7 @@ def test_yaml_defaults_load_into_typed_params():
 
 def test_importing_the_solver_does_not_import_torch():
     code = ("import sys\n"
-            "import freecap_graph.body.solver, freecap_graph.body.fit, freecap_graph.body.bench\n"
+            "import freecap_graph.body.solver, freecap_graph.body.fit, freecap_graph.bench.smpl\n"
             "print('torch' in sys.modules)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert r.returncode == 0, r.stderr
@@ -290,7 +290,7 @@ def test_bench_smpl_subcommand_runs_and_writes_json(tmp_path):
     import argparse
     import json
 
-    from freecap_graph.body.bench import METRIC_KEYS, register_bench_smpl
+    from freecap_graph.bench.smpl import METRIC_KEYS, register_bench_smpl
 
     parser = argparse.ArgumentParser()
     register_bench_smpl(parser.add_subparsers(dest="bench_command"))
@@ -306,7 +306,7 @@ def test_bench_smpl_subcommand_runs_and_writes_json(tmp_path):
 
 
 def test_graph_cases_take_the_offline_graphs_joints_as_input():
-    from freecap_graph.body.bench import _longest_run, graph_cases
+    from freecap_graph.bench.smpl import _longest_run, graph_cases
     from freecap_graph.body.model import load_body_model
 
     assert _longest_run(np.array([1, 1, 0, 1, 1, 1, 0], bool)) == slice(3, 6)

@@ -151,7 +151,7 @@ def test_unreachable_scheduler_is_one_line_exit_2(session_dirs, tmp_path, capsys
 def test_cli_on_a_given_scheduler_leaves_it_running(client, session_dirs, eager_results,
                                                     tmp_path):
     from freecap_graph.cli.main import main
-    from freecap_graph.config import CONFIG_DIR
+    from freecap_graph.io.config import CONFIG_DIR
 
     cfg = tmp_path / "pipeline.yaml"
     cfg.write_text(f"graph: {CONFIG_DIR / 'graph' / 'default.yaml'}\n"

@@ -37,8 +37,8 @@ def test_only_the_distributed_package_imports_dask():
 
 
 def test_importing_the_pipeline_loads_no_dask():
-    mods = ["freecap_graph.pipeline.stages", "freecap_graph.graph.offline",
-            "freecap_graph.graph.chunked", "freecap_graph.distributed.batch",
+    mods = ["freecap_graph.pipeline.stages", "freecap_graph.offline.solve",
+            "freecap_graph.offline.chunked", "freecap_graph.distributed.batch",
             "freecap_graph.cli.cmd_batch"]
     code = ("import importlib, sys\n"
             f"for m in {mods!r}:\n"

@@ -17,7 +17,7 @@ import itertools
 import numpy as np
 import pytest
 
-from freecap_graph.graph.chunked import (
+from freecap_graph.offline.chunked import (
     Chunk,
     ChunkParams,
     chunk_weights,
@@ -26,7 +26,7 @@ from freecap_graph.graph.chunked import (
     solve_chunked,
     stitch,
 )
-from freecap_graph.graph.offline import GraphSolution, solve_offline
+from freecap_graph.offline.solve import GraphSolution, solve_offline
 
 CHUNKS = ChunkParams(chunk_s=2.5, overlap_s=0.8)  # 25 and 8 states at 10 Hz
 
@@ -90,7 +90,7 @@ def _cut(sol: GraphSolution, ch: Chunk) -> GraphSolution:
 
 
 def test_stitch_is_exact_when_chunks_agree():
-    from tests.graph.synthetic import make_scene
+    from tests.factors.synthetic import make_scene
 
     problem = make_scene(frames=60).problem
     full = _random_solution(np.random.default_rng(0), problem.num_states)
@@ -106,7 +106,7 @@ def test_stitch_is_exact_when_chunks_agree():
 def test_stitch_blends_poses_along_the_geodesic():
     from scipy.spatial.transform import Rotation
 
-    from tests.graph.synthetic import make_scene
+    from tests.factors.synthetic import make_scene
 
     problem = make_scene(frames=60).problem
     rng = np.random.default_rng(1)

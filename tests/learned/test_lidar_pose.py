@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 from safetensors.torch import save_file
 
 from freecap_graph.body.model import BodyModel, load_body_model
-from freecap_graph.body.solver import CheckpointError
+from freecap_graph.core.plugins import CheckpointError
 from freecap_graph.core.types import LidarPeople, LidarScans
 from freecap_graph.evaluation.metrics import j_err_ps_m
 from freecap_graph.frontend.lidar.learned import (

@@ -10,7 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from freecap_graph.body.model import load_body_model
-from freecap_graph.body.solver import CheckpointError
+from freecap_graph.core.plugins import CheckpointError
 from freecap_graph.core.rotations import axis_angle_to_matrix
 from freecap_graph.core.types import CameraPeople
 from freecap_graph.frontend.camera_lifter import default_checkpoint_path, lift_camera_people

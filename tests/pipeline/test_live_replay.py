@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from freecap_graph.graph.bench import _simulate, run_online_benchmark
+from freecap_graph.bench.graph import _simulate, run_online_benchmark
+from freecap_graph.online.inputs import OnlineParams
 from freecap_graph.pipeline.streaming import run_streaming
-from freecap_graph.smoothing.online import OnlineParams
 
 
 @pytest.fixture(scope="module")

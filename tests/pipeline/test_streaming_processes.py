@@ -8,11 +8,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from freecap_graph.bench.graph import _simulate
 from freecap_graph.core.forked import can_fork
-from freecap_graph.graph.bench import _simulate
 from freecap_graph.matching.params import PcmParams, TimingParams
+from freecap_graph.online.inputs import OnlineParams
 from freecap_graph.pipeline import streaming as S
-from freecap_graph.smoothing.online import OnlineParams
 
 pytestmark = pytest.mark.skipif(not can_fork(), reason="needs os.fork")
 

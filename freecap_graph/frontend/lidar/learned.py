@@ -2,22 +2,21 @@
 
 ``estimate_lidar_people(scans, labels=None)`` turns raw sweeps and per-point track labels
 into ``LidarPeople`` (3D keypoints, confidences, body pose, point counts) with the network
-of ``learned.lidar_pose``; ``with_learned_lidar_people(session)`` puts its output in place
-of a session's ``lidar_people`` (e.g. the simulator's stand-in). This module imports
-``learned`` (and so torch) only when called; ``freecap_graph`` itself never imports torch.
+of the plug-in component ``lidar_pose`` (``core.plugins``); ``with_learned_lidar_people(session)``
+puts its output in place of a session's ``lidar_people`` (e.g. the simulator's stand-in). The
+component (and so torch) is loaded only when called; ``freecap_graph`` never imports torch.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import importlib.util
 import logging
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from freecap_graph.core.plugins import default_checkpoint, learned_component
 from freecap_graph.core.types import LidarPeople, LidarScans, Session
 
 logger = logging.getLogger(__name__)
@@ -26,16 +25,12 @@ _ESTIMATORS: dict[tuple[str, str], Any] = {}
 
 
 def default_checkpoint_path(model_name: str = "anny24") -> Path | None:
-    """Where the shipped checkpoint would be (None if ``learned`` is not installed)."""
-    spec = importlib.util.find_spec("learned")
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    root = Path(next(iter(spec.submodule_search_locations)))
-    return root / "checkpoints" / f"lidar_pose_{model_name}.safetensors"
+    """Where the shipped checkpoint would be (None if no plug-in provides ``lidar_pose``)."""
+    return default_checkpoint("lidar_pose", model_name)
 
 
 def load_estimator(checkpoint: str | Path | None = None, model_name: str = "anny24") -> Any:
-    """A loaded ``learned.lidar_pose.infer.LidarPoseEstimator`` (cached per file).
+    """A loaded ``lidar_pose`` estimator (cached per file).
 
     Raises:
         CheckpointError: the file is missing, unreadable or does not fit.
@@ -43,11 +38,10 @@ def load_estimator(checkpoint: str | Path | None = None, model_name: str = "anny
     """
     path = Path(checkpoint) if checkpoint is not None else default_checkpoint_path(model_name)
     if path is None:
-        raise ImportError("learned.lidar_pose is not installed (it needs torch)")
+        raise ImportError("the learned LiDAR pose network is not installed (it needs torch)")
     key = (str(path.resolve()), model_name)
     if key not in _ESTIMATORS:
-        infer = importlib.import_module("learned.lidar_pose.infer")
-        _ESTIMATORS[key] = infer.LidarPoseEstimator.load(path, model_name)
+        _ESTIMATORS[key] = learned_component("lidar_pose").load(path, model_name)
     return _ESTIMATORS[key]
 
 
@@ -67,7 +61,7 @@ def estimate_lidar_people(scans: LidarScans, labels: np.ndarray | None = None, *
     """
     est = load_estimator(checkpoint)
     if threads is not None:
-        importlib.import_module("learned.lidar_pose.infer").set_num_threads(threads)
+        learned_component("lidar_pose").set_num_threads(threads)
     return est.predict(scans, labels)
 
 

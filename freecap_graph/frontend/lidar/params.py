@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from freecap_graph.config import CONFIG_DIR, load_params
+from freecap_graph.io.config import CONFIG_DIR, load_params
 
 DEFAULT_CONFIG = CONFIG_DIR / "frontend" / "lidar.yaml"
 

@@ -1,0 +1,273 @@
+"""``freecap bench graph`` and ``freecap bench online``: the factor graph against its
+baselines on the same simulated sessions (one simulation per seed, with the largest
+camera count; fewer cameras use its first C cameras)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from freecap_graph.core.forked import Forked, can_fork
+from freecap_graph.core.memory import TreeMemorySampler, tree_pss_mb
+from freecap_graph.core.types import JointEstimates, Session
+from freecap_graph.evaluation.session_eval import evaluate_camera, evaluate_joints
+from freecap_graph.offline.baselines import fuse_per_frame
+from freecap_graph.offline.solve import solve_offline
+from freecap_graph.pipeline.stages import (
+    PipelineParams,
+    camera_trajectories_from_states,
+    make_problem,
+    oracle_inputs,
+    oracle_params,
+    run_matching,
+    run_pipeline,
+    solve,
+)
+
+log = logging.getLogger(__name__)
+
+
+def _simulate(scene: str, persons: int, cameras: int, frames: int, seed: int) -> Session:
+    from freecap_graph.sim.params import load_scene_params
+    from freecap_graph.sim.simulate import simulate
+
+    p = load_scene_params(scene).with_overrides(persons=persons, cameras=cameras, frames=frames)
+    return simulate(p, seed)
+
+
+def _joint_metrics(session: Session, joints_w: np.ndarray, track_ids) -> dict:
+    jr = evaluate_joints(JointEstimates(session.lidar_people.timestamps_s, track_ids, joints_w),
+                         session.ground_truth, 1.0 / session.lidar_rate_hz)
+    return {"mpjpe_ps_mm": jr.mpjpe_ps_mm, "mpjpe_pst_mm": jr.mpjpe_pst_mm,
+            "accel_err": jr.accel_err_mps2, "coverage": jr.coverage}
+
+
+def _cam_metrics(session: Session, trajs: dict) -> dict:
+    gt = session.ground_truth
+    reps = [evaluate_camera(t, gt.camera_wTc[cid], cid) for cid, t in trajs.items()]
+    reps = [r for r in reps if np.isfinite(r.trans_median_cm)]
+    if not reps:
+        return {"cam_ate_cm": float("nan"), "cam_rot_deg": float("nan")}
+    return {"cam_ate_cm": float(np.median([r.trans_median_cm for r in reps])),
+            "cam_rot_deg": float(np.median([r.rot_median_deg for r in reps]))}
+
+
+def bench_graph_session(session: Session, cameras: list[int], params: PipelineParams,
+                        online: bool = True) -> dict:
+    """All methods on one session. Returns method name -> metrics."""
+    out: dict[str, dict] = {}
+    K = len(session.lidar_people.timestamps_s)
+    lp = session.lidar_people
+    out["lidar_frontend"] = {**_joint_metrics(session, lp.keypoints_w, lp.track_ids),
+                             "cam_ate_cm": float("nan"), "cam_rot_deg": float("nan"), "ms_per_frame": 0.0}
+    assoc, traj, offs, _ = run_matching(session, params.pcm)
+    # (a') the same graph with no camera
+    prob0 = make_problem(session, assoc, traj, offs, params.graph, cameras=())
+    t0 = time.perf_counter()
+    sol0 = solve_offline(prob0, params.graph)
+    out["lidar_graph"] = {**_joint_metrics(session, sol0.joints_w, prob0.track_ids),
+                          "cam_ate_cm": float("nan"), "cam_rot_deg": float("nan"),
+                          "ms_per_frame": (time.perf_counter() - t0) / K * 1e3}
+    all_ids = [c.camera_id for c in session.cameras]
+    o_assoc, o_traj, o_offs = oracle_inputs(session)
+    for C in cameras:
+        ids = tuple(all_ids[:C])
+        prob = make_problem(session, assoc, traj, offs, params.graph, cameras=ids)
+        t0 = time.perf_counter()
+        fused = fuse_per_frame(prob, params.graph)
+        ms = (time.perf_counter() - t0) / K * 1e3
+        pcm_traj = {cid: traj[cid] for cid in ids}
+        out[f"pcm_c{C}"] = {**_joint_metrics(session, fused, prob.track_ids),
+                            **_cam_metrics(session, pcm_traj), "ms_per_frame": ms}
+        t0 = time.perf_counter()
+        j, _, at_cam, _, _, stats = solve(session, prob, "offline", params, offs)
+        ms = (time.perf_counter() - t0) / K * 1e3
+        out[f"offline_c{C}"] = {**_joint_metrics(session, j.joints_w, j.track_ids),
+                                **_cam_metrics(session, at_cam), "ms_per_frame": ms}
+        if online:
+            sub = dataclasses.replace(session, cameras=session.cameras[:C])
+            t0 = time.perf_counter()
+            r = run_pipeline(sub, "online", params)
+            ms = (time.perf_counter() - t0) / K * 1e3
+            out[f"online_c{C}"] = {**_joint_metrics(session, r.joints.joints_w, r.joints.track_ids),
+                                   **_cam_metrics(session, r.camera_trajectories), "ms_per_frame": ms,
+                                   "p50_ms": float(np.percentile(r.latency_ms, 50)),
+                                   "p99_ms": float(np.percentile(r.latency_ms, 99))}
+        oprob = make_problem(session, o_assoc, o_traj, o_offs, oracle_params(params.graph), cameras=ids)
+        t0 = time.perf_counter()
+        osol = solve_offline(oprob, oracle_params(params.graph))
+        ms = (time.perf_counter() - t0) / K * 1e3
+        o_cam, _ = camera_trajectories_from_states(session, oprob, ids, osol.camera_wTc, osol.camera_valid, o_offs)
+        out[f"oracle_c{C}"] = {**_joint_metrics(session, osol.joints_w, oprob.track_ids),
+                               **_cam_metrics(session, o_cam), "ms_per_frame": ms}
+    return out
+
+
+def _mean_dicts(ds: list[dict]) -> dict:
+    keys = sorted({k for d in ds for k in d})
+    return {k: float(np.nanmean([d.get(k, np.nan) for d in ds])) for k in keys}
+
+
+def run_graph_benchmark(scene: str, persons: int, cameras: list[int], frames: int,
+                        seeds: list[int], params: PipelineParams = PipelineParams(),
+                        online: bool = True, scaling: bool = True, progress=None) -> dict:
+    per_seed = []
+    for s in seeds:
+        t0 = time.perf_counter()
+        session = _simulate(scene, persons, max(cameras), frames, s)
+        sim_s = time.perf_counter() - t0
+        r = bench_graph_session(session, cameras, params, online)
+        per_seed.append(r)
+        log.info("seed %d done (sim %.1f s)", s, sim_s)
+        if progress:
+            progress(1)
+    methods = {m: _mean_dicts([r[m] for r in per_seed if m in r]) for m in per_seed[0]}
+    out = {"scene": scene, "persons": persons, "cameras": cameras, "frames": frames,
+           "seeds": seeds, "methods": methods, "per_seed": per_seed}
+    if scaling:
+        out["scaling"] = offline_scaling(scene, persons, max(cameras), frames, seeds[0])
+    return out
+
+
+def offline_scaling(scene: str, persons: int, cameras: int, frames: int, seed: int,
+                    factors=(1, 2, 4)) -> list[dict]:
+    """Offline solve time and peak memory at 1x, 2x, 4x session length, each measured in
+    a fresh subprocess (peak RSS of that process)."""
+    rows = []
+    for f in factors:
+        code = (
+            "import json,time,resource\n"
+            "from freecap_graph.bench.graph import _simulate\n"
+            "from freecap_graph.pipeline.stages import PipelineParams, run_matching, make_problem\n"
+            "from freecap_graph.offline.solve import solve_offline\n"
+            f"s=_simulate({scene!r},{persons},{cameras},{frames * f},{seed})\n"
+            "p=PipelineParams()\n"
+            "a,t,o,_=run_matching(s,p.pcm)\n"
+            "pr=make_problem(s,a,t,o,p.graph)\n"
+            "r0=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+            "t0=time.perf_counter(); sol=solve_offline(pr,p.graph); dt=time.perf_counter()-t0\n"
+            "print(json.dumps({'frames':%d,'offline_s':dt,'peak_rss_mb':resource.getrusage(resource.RUSAGE_SELF).ru_maxrss/1024,"
+            "'rss_before_solve_mb':r0/1024,'variables':sol.stats['variables']}))\n" % (frames * f))
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        if r.returncode != 0:
+            rows.append({"frames": frames * f, "error": r.stderr.strip().splitlines()[-1][:300]})
+        else:
+            rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    return rows
+
+
+def time_offline(scene: str, persons: int, cameras: int, frames: int, seed: int,
+                 workers: list[int], params: PipelineParams = PipelineParams(),
+                 smpl: bool = False) -> dict:
+    """Wall time of the offline pipeline (PCM + graph, and the SMPL fit with ``smpl``) on
+    one simulated session, once per entry of ``workers``, in this process one after the
+    other (the simulation is not timed). Returns ``{"runs": [...]}`` with each run's stage
+    timings, solver statistics and accuracy."""
+    session = _simulate(scene, persons, cameras, frames, seed)
+    p = dataclasses.replace(params, run_smpl=smpl)
+    runs = []
+    for w in workers:
+        t0 = time.perf_counter()
+        r = run_pipeline(session, "offline", p, workers=w)
+        total = time.perf_counter() - t0
+        gs = r.graph_stats
+        runs.append({"workers": w, "total_s": total, **r.timings_s,
+                     "graph_build_s": gs.get("build_s"), "graph_solve_s": gs.get("solve_s"),
+                     "lm_iterations": gs.get("iterations"), "variables": gs.get("variables"),
+                     **_joint_metrics(session, r.joints.joints_w, r.joints.track_ids),
+                     **_cam_metrics(session, r.camera_trajectories)})
+        log.info("workers %d: %.1f s", w, total)
+    return {"scene": scene, "persons": persons, "cameras": cameras, "frames": frames,
+            "seed": seed, "duration_s": session.duration_s, "smpl": smpl, "runs": runs,
+            "peak_rss_mb": peak_rss_mb()}
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _peak_memory(session: Session, params: PipelineParams) -> tuple[float, int]:
+    """Peak PSS (MB) of this process tree during an online run, and the most processes."""
+    with TreeMemorySampler() as mem:
+        run_pipeline(session, "online", params)
+    return mem.peak_mb, mem.max_processes
+
+
+def _online_row(session: Session, C: int, seed: int, params: PipelineParams) -> dict:
+    """One (session, camera count) row of the online benchmark."""
+    sub = dataclasses.replace(session, cameras=session.cameras[:C])
+    rss0 = peak_rss_mb()
+    pss0 = tree_pss_mb()
+    fast = dataclasses.replace(params, online=dataclasses.replace(params.online,
+                                                                  replay_speed=0.0))
+    t0 = time.perf_counter()
+    on = run_pipeline(sub, "online", fast)
+    wall = time.perf_counter() - t0
+    rss_on = peak_rss_mb()
+    # peak memory in a run of its own, after the timed one: the matchers run in forked
+    # children, and the tree's PSS counts them once, but reading it costs ~0.1 s of CPU
+    # per sample (every page table of every process is walked): 40 % of a core at 4
+    # samples/s, which slowed the timed run by 6 % (BENCHMARKS.md, session 7). (Not in a
+    # forked child: PSS would charge it only a share of the pages it inherits.)
+    mem = _peak_memory(sub, fast)
+    # latency as a live capture sees it: frames arrive at their timestamps
+    live = run_pipeline(sub, "online", dataclasses.replace(
+        fast, run_smpl=False, online=dataclasses.replace(fast.online, replay_speed=1.0)))
+    off = run_pipeline(sub, "offline", params)
+    lat, lat_fast = live.latency_ms, on.latency_ms
+    m_on = _joint_metrics(session, on.joints.joints_w, on.joints.track_ids)
+    m_new = _joint_metrics(session, on.joints_newest.joints_w, on.joints.track_ids)
+    return {
+        "seed": seed, "cameras": C,
+        "online": {"realtime_factor": session.duration_s / on.timings_s["stream_s"],
+                   "realtime_factor_with_smpl": session.duration_s / wall,
+                   "p50_ms": float(np.percentile(lat, 50)),
+                   "p95_ms": float(np.percentile(lat, 95)),
+                   "p99_ms": float(np.percentile(lat, 99)),
+                   "max_ms": float(np.max(lat)),
+                   "asap_p50_ms": float(np.percentile(lat_fast, 50)),
+                   "asap_p99_ms": float(np.percentile(lat_fast, 99)),
+                   "peak_rss_mb": rss_on, "rss_before_mb": rss0,
+                   "peak_tree_pss_mb": mem[0], "tree_pss_before_mb": pss0,
+                   "processes": mem[1],
+                   **m_on,
+                   "mpjpe_ps_newest_mm": m_new["mpjpe_ps_mm"],
+                   "mpjpe_pst_newest_mm": m_new["mpjpe_pst_mm"],
+                   **_cam_metrics(session, on.camera_trajectories),
+                   "late_camera_frames": on.graph_stats.get("late_camera_frames", 0)},
+        "offline": {**_joint_metrics(session, off.joints.joints_w, off.joints.track_ids),
+                    **_cam_metrics(session, off.camera_trajectories),
+                    "seconds": off.timings_s.get("graph_s", float("nan"))},
+    }
+
+
+def run_online_benchmark(scene: str, persons: int, cameras: list[int], frames: int,
+                         seeds: list[int], params: PipelineParams = PipelineParams()) -> dict:
+    """Online (streaming PCM + fixed-lag estimator) vs offline smoothing, same sessions.
+    Each (session, camera count) runs in a forked child where it can (so each starts from
+    the same process, not from one holding the memory of the runs before it: the 4-camera
+    stream ran 2.49x instead of 2.72x real time after the 1- and 2-camera runs)."""
+    rows = []
+    for s in seeds:
+        session = _simulate(scene, persons, max(cameras), frames, s)
+        for C in cameras:
+            if can_fork():
+                rows.append(Forked(lambda C=C, ses=session, s=s: _online_row(ses, C, s, params),
+                                   nice=0).result(raise_errors=True))
+            else:
+                rows.append(_online_row(session, C, s, params))
+    by_c = {}
+    for C in cameras:
+        rs = [r for r in rows if r["cameras"] == C]
+        by_c[f"c{C}"] = {"online": _mean_dicts([r["online"] for r in rs]),
+                         "offline": _mean_dicts([r["offline"] for r in rs])}
+    top = by_c[f"c{max(cameras)}"]
+    return {"scene": scene, "persons": persons, "frames": frames, "seeds": seeds,
+            "online": top["online"], "offline": top["offline"], "by_cameras": by_c, "rows": rows}
