@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+# Cheirality: a point less than this in front of a camera (along its optical axis) gets no
+# projection factor or update; the projection and its Jacobian blow up as depth -> 0.
+MIN_DEPTH_M = 0.3
+
 
 def projection_jacobians(wTc: np.ndarray, K: np.ndarray, X: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -214,5 +214,8 @@ def convert_keypoints(kp: np.ndarray, src: Skeleton | str, dst: Skeleton | str) 
     return out
 
 
+# The SMPL kinematic tree: 24 joints (pelvis = 0), the layout of every joints array.
+NUM_JOINTS = 24
+
 # Local body pose (frame-independent) = axis-angle of SMPL joints 1..23 relative to parent.
 NUM_BODY_POSE_JOINTS = 23

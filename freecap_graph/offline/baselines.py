@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from freecap_graph.core.projection import projection_jacobian
+from freecap_graph.core.projection import MIN_DEPTH_M, projection_jacobian
 from freecap_graph.factors import builders as F
 from freecap_graph.factors.params import GraphParams
 from freecap_graph.factors.problem import GraphProblem
@@ -52,7 +52,7 @@ def fuse_per_frame(problem: GraphProblem, params: GraphParams = GraphParams(),
                     r = kp[:, :2] - uvh
                     e = np.linalg.norm(r, axis=-1) / s
                     w = np.where(e <= rp.huber_k, 1.0, rp.huber_k / np.maximum(e, 1e-9)) / s ** 2
-                    w = np.where(ok & (zc > 0.3), w, 0.0)
+                    w = np.where(ok & (zc > MIN_DEPTH_M), w, 0.0)
                     np.add.at(H, j, np.einsum("nai,naj->nij", J, J) * w[:, None, None])
                     np.add.at(g, j, np.einsum("nai,na->ni", J, r) * w[:, None])
                 g += wl[:, None] * (np.nan_to_num(z) - x)

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from freecap_graph.core.skeleton import SMPL24
+from freecap_graph.core.projection import MIN_DEPTH_M
+from freecap_graph.core.skeleton import NUM_JOINTS, SMPL24
 from freecap_graph.factors import builders as F
 from freecap_graph.factors import keys
 from freecap_graph.factors.params import GraphParams
@@ -112,7 +113,7 @@ def initial_joints(problem: GraphProblem) -> tuple[list[np.ndarray], list[np.nda
         a, b = spans[p]
         if a < 0 or b - a < 2:
             states.append(np.zeros(0, np.int64))
-            inits.append(np.zeros((0, 24, 3)))
+            inits.append(np.zeros((0, NUM_JOINTS, 3)))
             continue
         k_idx = np.arange(a, b + 1)
         kp = problem.lidar_kp[p, a:b + 1]
@@ -202,7 +203,7 @@ def build_people(problem: GraphProblem, params: GraphParams,
         if k_idx.size == 0:
             continue
         for row, X0 in zip(keys.joint_key_table(p, k_idx), p_init[p]):
-            for j in range(24):
+            for j in range(NUM_JOINTS):
                 values.insert(row[j], X0[j])
         sig = _lidar_sigmas(problem, params, p, k_idx)
         if params.lidar.person_offset:
@@ -287,7 +288,7 @@ def build_graph(problem: GraphProblem, params: GraphParams,
                 continue
             X = np.einsum("mj,njd->nmd", cam.weights, p_init[p])  # keypoint positions (n, M, 3)
             depth = np.einsum("nmd,nd->nm", X - wTc0[k_idx, None, :3, 3], wTc0[k_idx, :3, 2])
-            ok &= depth > 0.3
+            ok &= depth > MIN_DEPTH_M
             # one-hot keypoints project a joint, their relation's sigma inflating the pixel
             # sigma; the others project a landmark variable tied to joints by a linear factor
             sig = np.where(one_hot[None],
@@ -409,10 +410,10 @@ def _lm_params(params: GraphParams, progress: Callable[[int, float], None] | Non
 
 def _extract(problem: GraphProblem, built: BuiltGraph, result: gtsam.Values):
     P, K = problem.num_people, problem.num_states
-    joints = np.full((P, K, 24, 3), np.nan)
+    joints = np.full((P, K, NUM_JOINTS, 3), np.nan)
     for p, k_idx in enumerate(built.person_states):
         for k in k_idx:
-            for j in range(24):
+            for j in range(NUM_JOINTS):
                 joints[p, k, j] = result.atPoint3(keys.joint_key(p, j, int(k)))
     cams, valid = [], []
     for c, k_idx in enumerate(built.camera_states):
@@ -493,10 +494,10 @@ def solve_offline(problem: GraphProblem, params: GraphParams = GraphParams(), *,
 def _marginals(problem, built, result, valid, params):
     m = gtsam.Marginals(built.graph, result)
     P, K = problem.num_people, problem.num_states
-    jc = np.full((P, K, 24, 3, 3), np.nan)
+    jc = np.full((P, K, NUM_JOINTS, 3, 3), np.nan)
     for p, k_idx in enumerate(built.person_states):
         for k in k_idx:
-            for j in range(24):
+            for j in range(NUM_JOINTS):
                 jc[p, k, j] = m.marginalCovariance(keys.joint_key(p, j, int(k)))
     cc, new_valid = [], []
     for c, k_idx in enumerate(built.camera_states):

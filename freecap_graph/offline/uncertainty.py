@@ -14,6 +14,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from freecap_graph.core.projection import MIN_DEPTH_M
 from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.factors import builders as F
 from freecap_graph.factors import keys
@@ -65,7 +66,7 @@ def joint_sigmas_m(problem: GraphProblem, sol: GraphSolution, params: GraphParam
                 d = np.linalg.norm(L - X[k, cam.smpl_idx], axis=-1)
                 s = F.reprojection_sigma_px(kp[:, 2], np.hypot(cam.offset_m, d), depth, cam.K[0, 0], params)
                 camera = gtsam.PinholeCameraCal3_S2(gtsam.Pose3(T), cal)
-                for m in np.flatnonzero(ok & (depth > 0.3)):
+                for m in np.flatnonzero(ok & (depth > MIN_DEPTH_M)):
                     g.add(gtsam.TriangulationFactorCal3_S2(
                         camera, kp[m, :2], gtsam.noiseModel.Isotropic.Sigma(2, float(s[m])),
                         keys.joint_key(p, int(cam.smpl_idx[m]), int(k))))

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import gtsam
 import numpy as np
 
+from freecap_graph.core.projection import MIN_DEPTH_M
 from freecap_graph.factors import builders as F
 from freecap_graph.factors import keys
 from freecap_graph.factors.params import GraphParams
@@ -78,7 +79,7 @@ class CopiesCameraSmoother:
             conf_l = lo.conf[cam.smpl_idx]
             depth = (X - tt) @ R[:, 2]
             ok = (kp[:, 2] >= p.reprojection.min_conf) & np.isfinite(kp[:, 0]) & \
-                np.isfinite(X[:, 0]) & (conf_l >= p.lidar.min_conf) & (depth > 0.3)
+                np.isfinite(X[:, 0]) & (conf_l >= p.lidar.min_conf) & (depth > MIN_DEPTH_M)
             if not ok.any():
                 continue
             sig_l = F.lidar_sigma_m(conf_l, np.full(len(X), np.linalg.norm(X[0, :2])),

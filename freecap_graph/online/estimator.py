@@ -30,11 +30,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from freecap_graph.core.projection import MIN_DEPTH_M
 from freecap_graph.factors import builders as F
 from freecap_graph.factors.params import GraphParams
 from freecap_graph.online.camera_copies import CopiesCameraSmoother
 from freecap_graph.online.camera_stage import CameraSmootherPnP, resect
-from freecap_graph.online.inputs import CameraObs, FrameInput, LidarObs, OnlineParams
+from freecap_graph.online.inputs import CameraObs, FrameInput, LidarObs, OnlineParams, PersonView
 from freecap_graph.online.isam2_people import Isam2PersonStage, person_worker
 from freecap_graph.online.kalman import finite0
 from freecap_graph.online.kalman_stage import KalmanPersonStage, lidar_split
@@ -125,7 +126,7 @@ class OnlineEstimator:
             conf_l = np.stack([lo.conf for lo in los])[:, cam.smpl_idx]       # (n, M)
             depth = (finite0(X) - init[:3, 3]) @ init[:3, 2]
             ok = (kp[..., 2] >= p.reprojection.min_conf) & np.isfinite(kp[..., 0]) & \
-                np.isfinite(X[..., 0]) & (conf_l >= p.lidar.min_conf) & (depth > 0.3)
+                np.isfinite(X[..., 0]) & (conf_l >= p.lidar.min_conf) & (depth > MIN_DEPTH_M)
             rng = np.linalg.norm(finite0(J[:, 0, :2]), axis=-1)              # (n,)
             npts = np.array([lo.num_points for lo in los], float)
             M = X.shape[1]
@@ -135,7 +136,7 @@ class OnlineEstimator:
             # first-order marginalisation of the LiDAR point: sigma_px^2 + (f sigma_m / z)^2,
             # its own part only where each person's common part is estimated in the solve
             rel, common = self.resect_split
-            seff = np.sqrt(sp ** 2 + (cam.K[0, 0] * sl * rel / np.maximum(depth, 0.3)) ** 2)
+            seff = np.sqrt(sp ** 2 + (cam.K[0, 0] * sl * rel / np.maximum(depth, MIN_DEPTH_M)) ** 2)
             meas = resect(init, cam.K, X.reshape(-1, 3), kp[..., :2].reshape(-1, 2),
                           np.where(ok, seff, np.inf).reshape(-1), p.reprojection.huber_k,
                           min_points=p.observability.min_points,
@@ -179,8 +180,9 @@ class OnlineEstimator:
         out.latency_ms = (time.perf_counter() - t_start) * 1e3
         return out
 
-    def _cams_for(self, fd: FrameInput) -> tuple[dict[int, list], dict[str, np.ndarray], dict[str, bool]]:
-        cams: dict[int, list] = {}
+    def _cams_for(self, fd: FrameInput
+                  ) -> tuple[dict[int, list[PersonView]], dict[str, np.ndarray], dict[str, bool]]:
+        cams: dict[int, list[PersonView]] = {}
         poses, valid = {}, {}
         for cam in fd.cameras:
             tr = self.cameras[cam.camera_id]
@@ -199,8 +201,8 @@ class OnlineEstimator:
             J = np.stack([fd.lidar[tid].kp for tid in tids])
             D = cam.landmarks_many(J) - J[:, cam.smpl_idx]
             for tid, d in zip(tids, D):
-                cams.setdefault(tid, []).append((wTc, cam.K, cam.smpl_idx, cam.offset_m,
-                                                 cam.people[tid], d))
+                cams.setdefault(tid, []).append(PersonView(wTc, cam.K, cam.smpl_idx, cam.offset_m,
+                                                           cam.people[tid], d))
         return cams, poses, valid
 
     def _person_step(self, fd: FrameInput, out: StepOutput) -> None:

@@ -120,3 +120,25 @@ class FrameInput:
     t_s: float
     lidar: dict[int, LidarObs]
     cameras: tuple[CameraObs, ...]
+
+
+@dataclass(frozen=True)
+class PersonView:
+    """One camera's view of one person at one frame, from a camera pose already estimated
+    (what the camera stage hands the person stage).
+
+    Attributes:
+        wTc: (4, 4) camera-to-world pose; K: (3, 3) intrinsics.
+        smpl_idx: (M,) main SMPL joint of each keypoint; offset_m: (M,) residual sigma (m)
+            of the keypoint-to-joints relation.
+        keypoints_px: (M, 3) detected keypoints (x, y, conf), NaN where missing.
+        landmark_offset_m: (M, 3) offset of each keypoint from its main joint (the
+            keypoint is at joint + offset), from this frame's LiDAR keypoints.
+    """
+
+    wTc: np.ndarray
+    K: np.ndarray
+    smpl_idx: np.ndarray
+    offset_m: np.ndarray
+    keypoints_px: np.ndarray
+    landmark_offset_m: np.ndarray

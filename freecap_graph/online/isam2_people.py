@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import gtsam
 import numpy as np
 
+from freecap_graph.core.projection import MIN_DEPTH_M
 from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.factors import builders as F
 from freecap_graph.factors import keys
@@ -21,7 +22,7 @@ from freecap_graph.factors.params import GraphParams
 from freecap_graph.online.adapter import FixedLagSmoother
 
 if TYPE_CHECKING:
-    from freecap_graph.online.inputs import LidarObs, OnlineParams
+    from freecap_graph.online.inputs import LidarObs, OnlineParams, PersonView
 
 _BONES = SMPL24.bones
 
@@ -41,7 +42,7 @@ class PersonTrack:
         self.lag_s = online.lag_s
 
     def update(self, k: int, t: float, lo: LidarObs,
-               cams: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]) -> None:
+               cams: list[PersonView]) -> None:
         p = self.params
         s = self.slot
         # drop states that the smoother marginalised
@@ -83,14 +84,17 @@ class PersonTrack:
             with np.errstate(all="ignore"):
                 lengths = np.nanmedian(np.stack(self.bone_hist), axis=0)
             F.add_bone_lengths(graph, s, np.array([k]), lengths, _BONES, p.bones.sigma_m, self.noise)
-        for wTc, K, smpl_idx, offset_m, kpc, d in cams:
+        for v in cams:
+            wTc, K, smpl_idx, offset_m = v.wTc, v.K, v.smpl_idx, v.offset_m
+            kpc, d = v.keypoints_px, v.landmark_offset_m
             cam = gtsam.PinholeCameraCal3_S2(gtsam.Pose3(wTc), gtsam.Cal3_S2(
                 K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]))
             depth = (kp0[smpl_idx] - wTc[:3, 3]) @ wTc[:3, 2]
             # a triangulation factor measures the joint itself: the landmark's offset from
             # it inflates the sigma, and face points (offset > 5 cm) are left out
             dn = np.linalg.norm(np.nan_to_num(d), axis=-1)
-            ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & (depth > 0.3) & (dn < 0.05)
+            ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & \
+                (depth > MIN_DEPTH_M) & (dn < 0.05)
             sp = F.reprojection_sigma_px(kpc[:, 2], np.hypot(offset_m, dn), depth, K[0, 0], p)
             for m in np.flatnonzero(ok):
                 graph.add(gtsam.TriangulationFactorCal3_S2(
@@ -118,7 +122,7 @@ class Isam2PersonStage:
         self.last_seen: dict[int, float] = {}
 
     def step(self, k: int, t: float, lag_k: int, lidar: dict[int, LidarObs],
-             cams: dict[int, list]) -> tuple[dict, dict]:
+             cams: dict[int, list[PersonView]]) -> tuple[dict, dict]:
         newest, lagged = {}, {}
         for tid, lo in lidar.items():
             tr = self.tracks.get(tid)

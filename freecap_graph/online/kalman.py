@@ -23,7 +23,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from freecap_graph.core.projection import projection_jacobians
+from freecap_graph.core.projection import MIN_DEPTH_M, projection_jacobians
+
+
+@dataclass(frozen=True)
+class CameraRows:
+    """One camera's keypoints of one person at one frame, as the bank's update reads them.
+
+    Attributes:
+        wTc: (4, 4) camera-to-world pose; K: (3, 3) intrinsics.
+        joint_idx: (M,) joint each keypoint measures.
+        uv_px: (M, 2) keypoints; sigma_px: (M,) their sigmas, inf for unusable ones.
+        offset_m: (M, 3) offset of each keypoint from its joint (keypoint = joint + offset).
+    """
+
+    wTc: np.ndarray
+    K: np.ndarray
+    joint_idx: np.ndarray
+    uv_px: np.ndarray
+    sigma_px: np.ndarray
+    offset_m: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -152,15 +171,13 @@ class KalmanBank:
         return x, P
 
     def step(self, k: int, t: float, lidar: dict[int, tuple[np.ndarray, np.ndarray]],
-             cams: dict[int, list], bone_lengths: dict[int, np.ndarray] | None = None,
+             cams: dict[int, list[CameraRows]], bone_lengths: dict[int, np.ndarray] | None = None,
              bones: tuple[tuple[int, int], ...] = ()) -> None:
         """One LiDAR frame.
 
         Args:
             lidar: track id -> (z (24, 3) with NaN for missing, sigma_m (24,) with inf).
-            cams: track id -> list of (wTc (4,4), K (3,3), smpl_idx (M,), uv (M,2),
-                sigma_px (M,) with inf for unusable keypoints, d (M, 3) offset of each
-                keypoint from its joint: the keypoint is at joint + d).
+            cams: track id -> its camera keypoints this frame.
         """
         p = self.params
         # retire tracks unseen for too long, admit new ones
@@ -237,26 +254,29 @@ class KalmanBank:
             eta_l[:, :, :3] = Z * w[..., None]
         # flatten camera observations: rows (slot, joint, uv, sigma, camera, offset), in
         # order, then gate them all at once against the prediction
-        parts = []
+        slots: list[int] = []
+        parts: list[CameraRows] = []
         for tid, lst in cams.items():
             if tid not in self.slot_of or tid not in lidar:
                 continue
             sl = self.slot_of[tid]
-            for wTc, K, smpl_idx, uv, sig, d in lst:
-                ok = np.isfinite(sig) & np.isfinite(uv[:, 0])
+            for c in lst:
+                ok = np.isfinite(c.sigma_px) & np.isfinite(c.uv_px[:, 0])
                 if ok.any():
-                    parts.append((sl, smpl_idx[ok], uv[ok], sig[ok], wTc, K, d[ok]))
+                    slots.append(sl)
+                    parts.append(CameraRows(c.wTc, c.K, c.joint_idx[ok], c.uv_px[ok],
+                                            c.sigma_px[ok], c.offset_m[ok]))
         rows = bool(parts)
         x = x_p.copy()
         n_iter = max(p.iterations, 1) if rows else 1
         if rows:
-            b_sl = np.concatenate([np.full(len(r[1]), r[0]) for r in parts])
-            b_j = np.concatenate([r[1] for r in parts])
-            b_uv = np.concatenate([r[2] for r in parts])
-            b_sig = np.concatenate([r[3] for r in parts])
-            b_d = np.concatenate([r[6] for r in parts])
-            b_T = np.concatenate([np.broadcast_to(r[4], (len(r[1]), 4, 4)) for r in parts])
-            b_K = np.concatenate([np.broadcast_to(r[5], (len(r[1]), 3, 3)) for r in parts])
+            b_sl = np.concatenate([np.full(len(r.joint_idx), sl) for sl, r in zip(slots, parts)])
+            b_j = np.concatenate([r.joint_idx for r in parts])
+            b_uv = np.concatenate([r.uv_px for r in parts])
+            b_sig = np.concatenate([r.sigma_px for r in parts])
+            b_d = np.concatenate([r.offset_m for r in parts])
+            b_T = np.concatenate([np.broadcast_to(r.wTc, (len(r.joint_idx), 4, 4)) for r in parts])
+            b_K = np.concatenate([np.broadcast_to(r.K, (len(r.joint_idx), 3, 3)) for r in parts])
             # innovation gate: S = H P H^T + sigma^2 I (2 x 2, inverted in closed form)
             uvh, H, zc = projection_jacobians(b_T, b_K, x_p[b_sl, b_j, :3] + b_d)
             Sm = H @ P_p[b_sl, b_j, :3, :3] @ np.swapaxes(H, 1, 2)
@@ -266,7 +286,7 @@ class KalmanBank:
             det = Sm[:, 0, 0] * Sm[:, 1, 1] - Sm[:, 0, 1] * Sm[:, 1, 0]
             m2 = (Sm[:, 1, 1] * r[:, 0] ** 2 - (Sm[:, 0, 1] + Sm[:, 1, 0]) * r[:, 0] * r[:, 1]
                   + Sm[:, 0, 0] * r[:, 1] ** 2) / det
-            g = (m2 <= p.gate_sigmas ** 2) & (zc > 0.3)
+            g = (m2 <= p.gate_sigmas ** 2) & (zc > MIN_DEPTH_M)
             rows = bool(g.any())
             n_iter = max(p.iterations, 1) if rows else 1
             b_sl, b_j, b_uv, b_sig, b_d, b_T, b_K = (a[g] for a in (b_sl, b_j, b_uv, b_sig, b_d,
@@ -280,7 +300,7 @@ class KalmanBank:
                 r = b_uv - uvh
                 e = np.linalg.norm(r, axis=-1) / b_sig
                 w = np.where(e <= p.huber_k, 1.0, p.huber_k / np.maximum(e, 1e-9)) / b_sig ** 2
-                w = np.where(zc > 0.3, w, 0.0)
+                w = np.where(zc > MIN_DEPTH_M, w, 0.0)
                 JtJ = np.einsum("nai,naj->nij", H, H) * w[:, None, None]
                 Jtr = np.einsum("nai,na->ni", H, r + np.einsum("naj,nj->na", H, Xb)) * w[:, None]
                 np.add.at(Lam, (b_sl, b_j, slice(0, 3), slice(0, 3)), JtJ)

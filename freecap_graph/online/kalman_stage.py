@@ -11,13 +11,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from freecap_graph.core.projection import MIN_DEPTH_M
 from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.factors import builders as F
 from freecap_graph.factors.params import GraphParams
-from freecap_graph.online.kalman import KalmanBank, KalmanParams, finite0
+from freecap_graph.online.kalman import CameraRows, KalmanBank, KalmanParams, finite0
 
 if TYPE_CHECKING:
-    from freecap_graph.online.inputs import LidarObs, OnlineParams
+    from freecap_graph.online.inputs import LidarObs, OnlineParams, PersonView
 
 _BONES = SMPL24.bones
 
@@ -62,7 +63,8 @@ class KalmanPersonStage:
         self.bone_cache: dict[int, np.ndarray] = {}
         self.bone_count: dict[int, int] = {}
 
-    def step(self, k, t, lag_k, lidar, cams):
+    def step(self, k: int, t: float, lag_k: int, lidar: dict[int, LidarObs],
+             cams: dict[int, list[PersonView]]) -> tuple[dict, dict]:
         p = self.params
         lid_in, cam_in = {}, {}
         for tid, lo in lidar.items():
@@ -71,14 +73,16 @@ class KalmanPersonStage:
             sig = F.lidar_sigma_m(lo.conf, np.full(24, rng), np.full(24, lo.num_points), p)
             lid_in[tid] = (lo.kp, np.where(np.isfinite(lo.kp[:, 0]), sig * self.rel_frac, np.inf))
             lst = []
-            for wTc, K, smpl_idx, offset_m, kpc, d in cams.get(tid, []):
+            for v in cams.get(tid, []):
+                wTc, K, smpl_idx = v.wTc, v.K, v.smpl_idx
+                kpc, d = v.keypoints_px, v.landmark_offset_m
                 d0 = finite0(d)
                 X = kp0[smpl_idx] + d0
                 depth = (X - wTc[:3, 3]) @ wTc[:3, 2]
                 ok = (kpc[:, 2] >= p.reprojection.min_conf) & np.isfinite(kpc[:, 0]) & \
-                    (depth > 0.3) & np.isfinite(d[:, 0])
-                sp = F.reprojection_sigma_px(kpc[:, 2], offset_m, depth, K[0, 0], p)
-                lst.append((wTc, K, smpl_idx, kpc[:, :2], np.where(ok, sp, np.inf), d0))
+                    (depth > MIN_DEPTH_M) & np.isfinite(d[:, 0])
+                sp = F.reprojection_sigma_px(kpc[:, 2], v.offset_m, depth, K[0, 0], p)
+                lst.append(CameraRows(wTc, K, smpl_idx, kpc[:, :2], np.where(ok, sp, np.inf), d0))
             cam_in[tid] = lst
         lengths = self._bone_lengths(lidar) if p.bones.enabled else None
         self.bank.step(k, t, lid_in, cam_in, lengths, _BONES)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from freecap_graph.core.projection import projection_jacobian
-from freecap_graph.online.kalman import KalmanBank, KalmanParams
+from freecap_graph.online.kalman import CameraRows, KalmanBank, KalmanParams
 
 K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 360.0], [0.0, 0.0, 1.0]])
 
@@ -28,7 +28,7 @@ def _run(common_sigma_m: float, seed: int = 0, frames: int = 30):
     for k in range(frames):
         z = X + offset + rng.normal(0, 0.01, (24, 3))
         uv = projection_jacobian(wTc, K, X[seen])[0] + rng.normal(0, 1.0, (23, 2))
-        cams = {7: [(wTc, K, seen, uv, np.full(23, 2.0), np.zeros((23, 3)))]}
+        cams = {7: [CameraRows(wTc, K, seen, uv, np.full(23, 2.0), np.zeros((23, 3)))]}
         bank.step(k, 0.1 * k, {7: (z, np.full(24, 0.02))}, cams)
     est = bank.newest()[7]
     lateral = lambda e: np.linalg.norm((e - X)[:, 1:], axis=-1)   # perpendicular to +x
