@@ -15,19 +15,23 @@ from pathlib import Path
 
 from freecap_graph.body.model import BodyModel
 from freecap_graph.core.plugins import CheckpointError
-from learned.lifter.data import MIN_KEYPOINTS, NUM_FEATURES
-from learned.lifter.net import LifterNet, NetConfig
-from learned.smpl_solver.checkpoint import (
+from learned.checkpoint_io import (
+    CheckpointFormat,
     load_weights,
+    loaded_metadata,
     model_fingerprint,
     read_metadata,
     save_net,
 )
+from learned.lifter.data import MIN_KEYPOINTS, NUM_FEATURES
+from learned.lifter.net import LifterNet, NetConfig
 
 FORMAT = "freecap.lifter"
 VERSION = "1"
 INPUT_SPEC = f"coco17(x,y,conf):bbox_normalised;features:{NUM_FEATURES};min_keypoints:{MIN_KEYPOINTS}"
 OUTPUT_SPEC = "smpl_body_pose(23,rot6d):local"
+SPEC = CheckpointFormat(FORMAT, VERSION, "a lifter", "learned.lifter.train",
+                        (("input", INPUT_SPEC), ("output", OUTPUT_SPEC)))
 
 __all__ = ["FORMAT", "INPUT_SPEC", "OUTPUT_SPEC", "VERSION", "CheckpointError",
            "load_checkpoint", "save_checkpoint"]
@@ -46,23 +50,10 @@ def save_checkpoint(path: str | Path, net: LifterNet, model: BodyModel, training
 def load_checkpoint(path: str | Path) -> tuple[LifterNet, dict]:
     """(net in eval mode, metadata with ``net``/``training`` parsed). Raises CheckpointError."""
     meta = read_metadata(path)
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a lifter checkpoint (format "
-                              f"{meta.get('format')!r}, expected {FORMAT!r})")
-    if meta.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {meta.get('version')!r}, this code "
-                              f"reads version {VERSION!r}; retrain with "
-                              "python -m learned.lifter.train")
-    for key, want in (("input", INPUT_SPEC), ("output", OUTPUT_SPEC)):
-        if meta.get(key) != want:
-            raise CheckpointError(f"{path}: checkpoint {key} {meta.get(key)!r} does not match "
-                                  f"this code's ({want!r}); retrain with "
-                                  "python -m learned.lifter.train")
+    SPEC.check(meta, path)
     try:
         cfg = NetConfig.from_dict(json.loads(meta["net"]))
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: bad metadata ({e})") from None
     net = load_weights(path, LifterNet(cfg))
-    out: dict = dict(meta)
-    out.update(net=cfg.to_dict(), training=json.loads(meta.get("training", "{}")))
-    return net, out
+    return net, loaded_metadata(meta, cfg.to_dict())

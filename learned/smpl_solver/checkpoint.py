@@ -13,30 +13,28 @@ fit the architecture in its metadata.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
-import numpy as np
-import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
-
 from freecap_graph.body.model import BodyModel
 from freecap_graph.core.plugins import CheckpointError
+from learned.checkpoint_io import (
+    CheckpointFormat,
+    check_architecture,
+    check_body_model,
+    load_weights,
+    loaded_metadata,
+    model_fingerprint,
+    read_metadata,
+    save_net,
+)
 from learned.smpl_solver.net import NetConfig, SmplRegressorNet
 
 FORMAT = "freecap.smpl_solver"
 VERSION = "1"
 JOINT_CONVENTION = "smpl24"
-
-
-def model_fingerprint(model: BodyModel) -> str:
-    """16 hex digits identifying a body model's joint geometry (rest joints + shape dirs)."""
-    h = hashlib.sha256()
-    for a in (model.joint_template, model.joint_shapedirs[..., :10]):
-        h.update(np.round(np.asarray(a, np.float64), 5).astype("<f8").tobytes())
-    return h.hexdigest()[:16]
+SPEC = CheckpointFormat(FORMAT, VERSION, "an SMPL-solver", "learned.smpl_solver.train",
+                        (("joint_convention", JOINT_CONVENTION),))
 
 
 def save_checkpoint(path: str | Path, net: SmplRegressorNet, model: BodyModel,
@@ -51,64 +49,13 @@ def save_checkpoint(path: str | Path, net: SmplRegressorNet, model: BodyModel,
     save_net(path, net, meta)
 
 
-def save_net(path: str | Path, net: torch.nn.Module, meta: dict[str, str]) -> None:
-    """Write ``net``'s weights (float32) and string ``meta`` as a safetensors file."""
-    tensors = {k: v.detach().to(torch.float32).contiguous() for k, v in net.state_dict().items()}
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path), metadata=meta)
-
-
-def load_weights(path: str | Path, net: torch.nn.Module) -> torch.nn.Module:
-    """Load ``path``'s tensors into ``net`` (strict), set eval mode; CheckpointError if they
-    do not fit the architecture."""
-    try:
-        state = load_file(str(path))
-        net.load_state_dict({k: v.to(torch.float32) for k, v in state.items()}, strict=True)
-    except (RuntimeError, SafetensorError) as e:
-        raise CheckpointError(f"{path}: tensors do not fit the architecture in its "
-                              f"metadata ({str(e).splitlines()[0]})") from None
-    return net.eval()
-
-
-def read_metadata(path: str | Path) -> dict[str, str]:
-    """The metadata of a checkpoint (CheckpointError if unreadable)."""
-    from safetensors import safe_open
-
-    p = Path(path)
-    if not p.is_file():
-        raise CheckpointError(f"{p}: no such checkpoint file")
-    try:
-        with safe_open(str(p), framework="pt") as f:
-            return dict(f.metadata() or {})
-    except (SafetensorError, OSError, ValueError) as e:
-        raise CheckpointError(f"{p}: not a readable safetensors file ({e})") from None
-
-
 def check_metadata(meta: dict[str, str], model: BodyModel, path: str | Path = "<checkpoint>"
                    ) -> None:
     """Raise CheckpointError unless ``meta`` describes a regressor for ``model``."""
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not an SMPL-solver checkpoint (format "
-                              f"{meta.get('format')!r}, expected {FORMAT!r})")
-    if meta.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {meta.get('version')!r}, this code "
-                              f"reads version {VERSION!r}; retrain with "
-                              "python -m learned.smpl_solver.train")
-    if meta.get("joint_convention") != JOINT_CONVENTION:
-        raise CheckpointError(f"{path}: checkpoint joint convention "
-                              f"{meta.get('joint_convention')!r} does not match "
-                              f"{JOINT_CONVENTION!r}")
-    if meta.get("model_name") != model.name:
-        raise CheckpointError(f"{path}: checkpoint was trained for body model "
-                              f"{meta.get('model_name')!r}, but the model in use is "
-                              f"{model.name!r}; train one for it "
-                              "(python -m learned.smpl_solver.train --model PATH) or fit "
-                              "without a regressor (regressor=None)")
-    fp = model_fingerprint(model)
-    if meta.get("model_fingerprint") != fp:
-        raise CheckpointError(f"{path}: checkpoint body model {meta.get('model_name')!r} "
-                              f"has fingerprint {meta.get('model_fingerprint')!r}, the "
-                              f"model in use has {fp!r} (same name, different joints)")
+    SPEC.check(meta, path)
+    check_body_model(meta, model, path,
+                     "; train one for it (python -m learned.smpl_solver.train --model PATH) "
+                     "or fit without a regressor (regressor=None)")
 
 
 def load_checkpoint(path: str | Path, model: BodyModel) -> tuple[SmplRegressorNet, dict]:
@@ -125,11 +72,6 @@ def load_checkpoint(path: str | Path, model: BodyModel) -> tuple[SmplRegressorNe
         cfg = NetConfig(**json.loads(meta["net"]))
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: bad 'net' metadata ({e})") from None
-    if str(cfg.window) != meta.get("window"):
-        raise CheckpointError(f"{path}: 'window' metadata {meta.get('window')!r} disagrees "
-                              f"with the architecture ({cfg.window})")
+    check_architecture(meta, {"window": cfg.window}, path)
     net = load_weights(path, SmplRegressorNet(cfg))
-    out = dict(meta)
-    out["net"] = cfg.to_dict()
-    out["training"] = json.loads(meta.get("training", "{}"))
-    return net, out
+    return net, loaded_metadata(meta, cfg.to_dict())

@@ -23,12 +23,8 @@ from freecap_graph.frontend.lidar.learned import (
 )
 from freecap_graph.sim.params import load_scene_params
 from freecap_graph.sim.simulate import simulate
-from learned.lidar_pose.checkpoint import (
-    INPUT_SPEC,
-    load_checkpoint,
-    read_metadata,
-    save_checkpoint,
-)
+from learned.checkpoint_io import model_fingerprint, read_metadata
+from learned.lidar_pose.checkpoint import INPUT_SPEC, load_checkpoint, save_checkpoint
 from learned.lidar_pose.data import (
     MIN_POINTS,
     extract_tracks,
@@ -38,7 +34,6 @@ from learned.lidar_pose.data import (
 )
 from learned.lidar_pose.infer import LidarPoseEstimator, track_windows
 from learned.lidar_pose.net import LidarPoseNet, NetConfig, WindowInputs
-from learned.smpl_solver.checkpoint import model_fingerprint
 
 SMALL = NetConfig(window=4, num_points=32, point_dims=(8, 16), d_model=16, num_layers=1,
                   num_heads=2)

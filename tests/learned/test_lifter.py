@@ -106,7 +106,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
     with pytest.raises(CheckpointError, match="no such checkpoint"):
         load_checkpoint(tmp_path / "missing.safetensors")
     # metadata that promises another architecture than the tensors hold
-    from learned.smpl_solver.checkpoint import read_metadata, save_net
+    from learned.checkpoint_io import read_metadata, save_net
 
     meta = read_metadata(path)
     meta["net"] = meta["net"].replace('"hidden": 16', '"hidden": 24')

@@ -23,12 +23,8 @@ from freecap_graph.body.solver import (
 )
 from freecap_graph.evaluation.metrics import j_err_ps_m
 from learned.body_torch import TorchBodyModel
-from learned.smpl_solver.checkpoint import (
-    load_checkpoint,
-    model_fingerprint,
-    read_metadata,
-    save_checkpoint,
-)
+from learned.checkpoint_io import model_fingerprint, read_metadata
+from learned.smpl_solver.checkpoint import load_checkpoint, save_checkpoint
 from learned.smpl_solver.infer import SmplRegressor, window_starts
 from learned.smpl_solver.net import (
     NetConfig,
