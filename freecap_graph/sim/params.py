@@ -6,44 +6,59 @@ Every parameter carries its unit in its name (``_m``, ``_s``, ``_deg``, ``_px``,
 parts (``configs/sim/frontends.yaml`` for the front-end error models), so a scene YAML only
 needs to state what differs.
 
-Loading is strict: an unknown key, a value of the wrong type or out of range raises
-``InputError(path, field, reason)`` naming the dotted field (``cameras.hfov_deg``).
+Each section checks its ranges in ``__post_init__`` (the naming rules of ``_name_rules``,
+then its own); loading is ``freecap_graph.io.config.load_params``, so an unknown key, a
+value of the wrong type or out of range raises ``InputError(path, field, reason)`` naming
+the dotted field (``cameras.hfov_deg``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
-from freecap_graph.io.errors import InputError
+from freecap_graph.io.config import (
+    CONFIG_DIR,
+    check_params,
+    load_params,
+    require,
+    resolve_preset,
+    to_input_error,
+)
 
 #: Folder of the shipped presets (``tiny``, ``humanm3_like``, ``freemotion_like``).
-PRESET_DIR = Path(__file__).resolve().parents[2] / "configs" / "sim"
+PRESET_DIR = CONFIG_DIR / "sim"
 
 MotionKind = Literal["walk", "run", "turn", "wave", "jump", "sit_stand", "crouch", "idle"]
 CameraPattern = Literal["follow", "orbit", "pan", "static"]
 SavePoints = Literal["persons", "all", "none"]
 
-
-class ParamError(ValueError):
-    """A parameter value is out of range; ``field`` is its dotted name inside the section."""
-
-    def __init__(self, field: str, reason: str) -> None:
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{field}: {reason}")
+_NON_NEGATIVE = ("sigma", "rate_per_min", "gain", "duration", "offset", "points", "gap",
+                 "height_px", "depth_m", "ref_")
 
 
-def _require(ok: bool, field: str, reason: str) -> None:
-    if not ok:
-        raise ParamError(field, reason)
+def _name_rules(obj: Any) -> None:
+    """Checks that follow from the naming rules: ``_prob``/``_frac`` in [0, 1]; sigmas,
+    rates, gains, durations and counts of points non-negative; correlation times positive;
+    ``x_min_u <= x_max_u``."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        n = f.name
+        if n.endswith(("_prob", "_frac")):
+            require(0.0 <= v <= 1.0, n, f"must be in [0, 1], got {v}")
+        elif "corr_time" in n:
+            require(v > 0.0, n, f"must be > 0, got {v}")
+        elif any(k in n for k in _NON_NEGATIVE):
+            require(v >= 0.0, n, f"must be >= 0, got {v}")
+        other = n.replace("_min_", "_max_") if "_min_" in n else (
+            n[:-4] + "_max" if n.endswith("_min") else None)
+        if other and hasattr(obj, other):
+            require(v <= getattr(obj, other), n, f"must be <= {other} "
+                                                f"({getattr(obj, other)}), got {v}")
 
 
 # --- sections ---------------------------------------------------------------------------
@@ -62,9 +77,10 @@ class SyncGroupParams:
     kind: MotionKind = "wave"
     spacing_m: float = 1.2
 
-    def validate(self) -> None:
-        _require(self.count >= 2, "count", f"a group needs at least 2 people, got {self.count}")
-        _require(self.spacing_m >= 0.5, "spacing_m", f"must be >= 0.5 m, got {self.spacing_m}")
+    def __post_init__(self) -> None:
+        _name_rules(self)
+        require(self.count >= 2, "count", f"a group needs at least 2 people, got {self.count}")
+        require(self.spacing_m >= 0.5, "spacing_m", f"must be >= 0.5 m, got {self.spacing_m}")
 
 
 @dataclass(frozen=True)
@@ -103,23 +119,24 @@ class PeopleParams:
     placement_attempts: int = 256
     sync_groups: tuple[SyncGroupParams, ...] = ()
 
-    def validate(self) -> None:
-        _require(self.count >= 1, "count", f"must be >= 1, got {self.count}")
-        _require(all(s > 0 for s in self.area_size_m), "area_size_m", "sizes must be > 0")
-        _require(self.min_separation_m > 0, "min_separation_m", "must be > 0")
-        _require(len(self.motion_kinds) > 0, "motion_kinds", "needs at least one kind")
-        _require(0 < self.speed_scale_min <= self.speed_scale_max, "speed_scale_min",
-                 "need 0 < speed_scale_min <= speed_scale_max")
-        _require(self.beta_sigma >= 0, "beta_sigma", "must be >= 0")
-        _require(self.turn_rate_corr_time_s > 0, "turn_rate_corr_time_s", "must be > 0")
-        _require(self.motion_rate_hz > 0, "motion_rate_hz", "must be > 0")
-        _require(self.placement_attempts >= 1, "placement_attempts", "must be >= 1")
+    def __post_init__(self) -> None:
+        _name_rules(self)
+        require(self.count >= 1, "count", f"must be >= 1, got {self.count}")
+        require(all(s > 0 for s in self.area_size_m), "area_size_m", "sizes must be > 0")
+        require(self.min_separation_m > 0, "min_separation_m", "must be > 0")
+        require(len(self.motion_kinds) > 0, "motion_kinds", "needs at least one kind")
+        require(0 < self.speed_scale_min <= self.speed_scale_max, "speed_scale_min",
+                "need 0 < speed_scale_min <= speed_scale_max")
+        require(self.beta_sigma >= 0, "beta_sigma", "must be >= 0")
+        require(self.turn_rate_corr_time_s > 0, "turn_rate_corr_time_s", "must be > 0")
+        require(self.motion_rate_hz > 0, "motion_rate_hz", "must be > 0")
+        require(self.placement_attempts >= 1, "placement_attempts", "must be >= 1")
         for i, g in enumerate(self.sync_groups):
-            _require(g.spacing_m >= self.min_separation_m, f"sync_groups[{i}].spacing_m",
-                     f"must be >= min_separation_m ({self.min_separation_m})")
+            require(g.spacing_m >= self.min_separation_m, f"sync_groups[{i}].spacing_m",
+                    f"must be >= min_separation_m ({self.min_separation_m})")
         grouped = sum(g.count for g in self.sync_groups)
-        _require(grouped <= self.count, "sync_groups",
-                 f"groups hold {grouped} people but count is {self.count}")
+        require(grouped <= self.count, "sync_groups",
+                f"groups hold {grouped} people but count is {self.count}")
 
 
 @dataclass(frozen=True)
@@ -138,12 +155,13 @@ class ClutterParams:
     height_min_m: float = 0.8
     height_max_m: float = 2.0
 
-    def validate(self) -> None:
-        _require(self.count >= 0, "count", "must be >= 0")
-        _require(0 < self.radius_min_m <= self.radius_max_m, "radius_min_m",
-                 "need 0 < radius_min_m <= radius_max_m")
-        _require(0 < self.height_min_m <= self.height_max_m, "height_min_m",
-                 "need 0 < height_min_m <= height_max_m")
+    def __post_init__(self) -> None:
+        _name_rules(self)
+        require(self.count >= 0, "count", "must be >= 0")
+        require(0 < self.radius_min_m <= self.radius_max_m, "radius_min_m",
+                "need 0 < radius_min_m <= radius_max_m")
+        require(0 < self.height_min_m <= self.height_max_m, "height_min_m",
+                "need 0 < height_min_m <= height_max_m")
 
 
 @dataclass(frozen=True)
@@ -181,18 +199,19 @@ class LidarParams:
     save_points: SavePoints = "persons"
     ground_keep_frac: float = 0.02
 
-    def validate(self) -> None:
-        _require(self.rate_hz > 0, "rate_hz", "must be > 0")
-        _require(self.frames >= 1, "frames", f"must be >= 1, got {self.frames}")
-        _require(self.beams >= 1, "beams", "must be >= 1")
-        _require(-90 < self.vfov_min_deg < self.vfov_max_deg < 90, "vfov_min_deg",
-                 "need -90 < vfov_min_deg < vfov_max_deg < 90")
-        _require(self.azimuth_steps >= 16, "azimuth_steps", "must be >= 16")
-        _require(self.mount_height_m > 0, "mount_height_m", "must be > 0")
-        _require(0 <= self.min_range_m < self.max_range_m, "min_range_m",
-                 "need 0 <= min_range_m < max_range_m")
-        _require(self.range_noise_sigma_m >= 0, "range_noise_sigma_m", "must be >= 0")
-        _require(0 <= self.ground_keep_frac <= 1, "ground_keep_frac", "must be in [0, 1]")
+    def __post_init__(self) -> None:
+        _name_rules(self)
+        require(self.rate_hz > 0, "rate_hz", "must be > 0")
+        require(self.frames >= 1, "frames", f"must be >= 1, got {self.frames}")
+        require(self.beams >= 1, "beams", "must be >= 1")
+        require(-90 < self.vfov_min_deg < self.vfov_max_deg < 90, "vfov_min_deg",
+                "need -90 < vfov_min_deg < vfov_max_deg < 90")
+        require(self.azimuth_steps >= 16, "azimuth_steps", "must be >= 16")
+        require(self.mount_height_m > 0, "mount_height_m", "must be > 0")
+        require(0 <= self.min_range_m < self.max_range_m, "min_range_m",
+                "need 0 <= min_range_m < max_range_m")
+        require(self.range_noise_sigma_m >= 0, "range_noise_sigma_m", "must be >= 0")
+        require(0 <= self.ground_keep_frac <= 1, "ground_keep_frac", "must be in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -244,22 +263,23 @@ class CameraParams:
     clock_drift_max_ppm: float = 50.0
     start_delay_max_s: float = 0.3
 
-    def validate(self) -> None:
-        _require(self.count >= 0, "count", "must be >= 0")
-        _require(self.rate_hz > 0, "rate_hz", "must be > 0")
-        _require(self.width_px > 0 and self.height_px > 0, "width_px", "must be > 0")
-        _require(1 < self.hfov_deg < 170, "hfov_deg", "must be in (1, 170)")
-        _require(len(self.patterns) > 0, "patterns", "needs at least one pattern")
-        _require(0 < self.distance_min_m <= self.distance_max_m, "distance_min_m",
-                 "need 0 < distance_min_m <= distance_max_m")
-        _require(0 < self.height_min_m <= self.height_max_m, "height_min_m",
-                 "need 0 < height_min_m <= height_max_m")
-        _require(self.follow_lag_s > 0, "follow_lag_s", "must be > 0")
-        _require(self.orbit_group_count >= 1, "orbit_group_count", "must be >= 1")
-        _require(self.pan_period_s > 0, "pan_period_s", "must be > 0")
-        _require(self.shake_corr_time_s > 0, "shake_corr_time_s", "must be > 0")
-        _require(self.time_offset_max_s >= 0 and self.clock_drift_max_ppm >= 0
-                 and self.start_delay_max_s >= 0, "time_offset_max_s", "must be >= 0")
+    def __post_init__(self) -> None:
+        _name_rules(self)
+        require(self.count >= 0, "count", "must be >= 0")
+        require(self.rate_hz > 0, "rate_hz", "must be > 0")
+        require(self.width_px > 0 and self.height_px > 0, "width_px", "must be > 0")
+        require(1 < self.hfov_deg < 170, "hfov_deg", "must be in (1, 170)")
+        require(len(self.patterns) > 0, "patterns", "needs at least one pattern")
+        require(0 < self.distance_min_m <= self.distance_max_m, "distance_min_m",
+                "need 0 < distance_min_m <= distance_max_m")
+        require(0 < self.height_min_m <= self.height_max_m, "height_min_m",
+                "need 0 < height_min_m <= height_max_m")
+        require(self.follow_lag_s > 0, "follow_lag_s", "must be > 0")
+        require(self.orbit_group_count >= 1, "orbit_group_count", "must be >= 1")
+        require(self.pan_period_s > 0, "pan_period_s", "must be > 0")
+        require(self.shake_corr_time_s > 0, "shake_corr_time_s", "must be > 0")
+        require(self.time_offset_max_s >= 0 and self.clock_drift_max_ppm >= 0
+                and self.start_delay_max_s >= 0, "time_offset_max_s", "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -281,6 +301,9 @@ class LidarDetectionParams:
     false_track_duration_min_s: float = 1.0
     false_track_duration_max_s: float = 4.0
 
+    def __post_init__(self) -> None:
+        _name_rules(self)
+
 
 @dataclass(frozen=True)
 class LidarKeypointParams:
@@ -293,8 +316,9 @@ class LidarKeypointParams:
     ``ref_points`` returns (capped at ``max_points_gain``), with range
     (``range_gain_per_m``) and with the occluded share of the person's rays
     (``occlusion_gain``); more returns than ``ref_points`` do not make it better (the
-    network's pose prior dominates, LiveHPS is about as good on both datasets). Gross failures move one limb by about ``gross_offset_m`` for
-    a while. The root (translation) error is a separate AR(1) of ``root_ar_sigma_m``.
+    network's pose prior dominates, LiveHPS is about as good on both datasets). Gross
+    failures move one limb by about ``gross_offset_m`` for a while. The root (translation)
+    error is a separate AR(1) of ``root_ar_sigma_m``.
     """
 
     ar_sigma_m: float = 0.026
@@ -312,6 +336,9 @@ class LidarKeypointParams:
     gross_duration_max_s: float = 1.2
     root_ar_sigma_m: float = 0.04
     root_corr_time_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        _name_rules(self)
 
 
 @dataclass(frozen=True)
@@ -338,6 +365,9 @@ class BodyPoseErrorParams:
     gross_deg: float = 45.0
     gross_duration_min_s: float = 0.3
     gross_duration_max_s: float = 1.2
+
+    def __post_init__(self) -> None:
+        _name_rules(self)
 
 
 @dataclass(frozen=True)
@@ -368,6 +398,9 @@ class Keypoint2dParams:
     flip_duration_max_s: float = 0.5
     confidence_noise_sigma: float = 0.05
 
+    def __post_init__(self) -> None:
+        _name_rules(self)
+
 
 @dataclass(frozen=True)
 class CameraDetectionParams:
@@ -395,6 +428,9 @@ class CameraDetectionParams:
     false_tracks_per_min: float = 2.0
     false_track_duration_min_s: float = 0.5
     false_track_duration_max_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        _name_rules(self)
 
 
 @dataclass(frozen=True)
@@ -429,9 +465,10 @@ class RenderParams:
     width_px: int = 320
     frames: int = 3
 
-    def validate(self) -> None:
-        _require(16 <= self.width_px <= 4096, "width_px", "must be in [16, 4096]")
-        _require(self.frames >= 1, "frames", "must be >= 1")
+    def __post_init__(self) -> None:
+        _name_rules(self)
+        require(16 <= self.width_px <= 4096, "width_px", "must be in [16, 4096]")
+        require(self.frames >= 1, "frames", "must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -451,7 +488,7 @@ class SceneParams:
     cameras: CameraParams = field(default_factory=CameraParams)
     frontends: FrontendParams = field(default_factory=FrontendParams)
     render: RenderParams = field(default_factory=RenderParams)
-    source: str = ""
+    source: str = field(default="", metadata={"in_config": False})
 
     @property
     def duration_s(self) -> float:
@@ -460,166 +497,37 @@ class SceneParams:
 
     def with_overrides(self, *, persons: int | None = None, cameras: int | None = None,
                        frames: int | None = None) -> SceneParams:
-        """Copy with the CLI's ``--persons``, ``--cameras`` and ``--frames`` applied."""
-        out = self
+        """Copy with the CLI's ``--persons``, ``--cameras`` and ``--frames`` applied.
+
+        Raises:
+            InputError: an override out of range, naming the field (``lidar.frames``).
+        """
+        changes: dict[str, dict[str, Any]] = {}
         if persons is not None:
-            groups = out.people.sync_groups
+            groups = self.people.sync_groups
             while groups and sum(g.count for g in groups) > persons:
                 groups = groups[:-1]
-            out = dataclasses.replace(out, people=dataclasses.replace(
-                out.people, count=persons, sync_groups=groups))
+            changes["people"] = {"count": persons, "sync_groups": groups}
         if cameras is not None:
-            out = dataclasses.replace(out, cameras=dataclasses.replace(out.cameras,
-                                                                       count=cameras))
+            changes["cameras"] = {"count": cameras}
         if frames is not None:
-            out = dataclasses.replace(out, lidar=dataclasses.replace(out.lidar, frames=frames))
-        validate_params(out, out.source or "<overrides>")
+            changes["lidar"] = {"frames": frames}
+        out = self
+        for name, kw in changes.items():
+            section = getattr(out, name)
+            try:
+                out = dataclasses.replace(out, **{name: dataclasses.replace(section, **kw)})
+            except ValueError as e:
+                raise to_input_error(e, self.source or "<overrides>", name,
+                                     type(section)) from None
         return out
 
 
 # --- loading ----------------------------------------------------------------------------
 
-def _type_name(tp: Any) -> str:
-    origin = typing.get_origin(tp)
-    if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return f"a list of {_type_name(args[0])}"
-        return f"a list of {len(args)} values"
-    if dataclasses.is_dataclass(tp):
-        return "a mapping"
-    return {float: "a number", int: "an integer", bool: "true/false", str: "a string"}.get(
-        tp, str(tp))
-
-
-def _convert(value: Any, tp: Any, path: str, fld: str, base_dir: Path) -> Any:
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if value is None:
-            return None
-        return _convert(value, args[0], path, fld, base_dir)
-    if origin is Literal:
-        if value not in typing.get_args(tp):
-            raise InputError(path, fld, f"expected {_type_name(tp)}, got {value!r}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise InputError(path, fld, f"expected {_type_name(tp)}, got {value!r}")
-        args = typing.get_args(tp)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], path, f"{fld}[{i}]", base_dir)
-                         for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise InputError(path, fld, f"expected {len(args)} values, got {len(value)}")
-        return tuple(_convert(v, a, path, f"{fld}[{i}]", base_dir)
-                     for i, (v, a) in enumerate(zip(value, args)))
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, path, fld, base_dir)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise InputError(path, fld, f"expected true/false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise InputError(path, fld, f"expected an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(path, fld, f"expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise InputError(path, fld, f"must be finite, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise InputError(path, fld, f"expected a string, got {value!r}")
-        return value
-    raise TypeError(f"unsupported parameter type {tp!r} for {fld}")  # programming error
-
-
-def _build(cls: type, data: Any, path: str, prefix: str, base_dir: Path) -> Any:
-    if cls is FrontendParams and isinstance(data, str):
-        # A string names a YAML file holding the section, relative to the including file.
-        sub = (base_dir / data).resolve()
-        return _build(cls, _read_yaml(sub, prefix or "frontends"), str(sub), "", sub.parent)
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise InputError(path, prefix or "<top>", f"expected a mapping, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.name != "source"}
-    unknown = sorted(str(k) for k in data if k not in names)
-    if unknown:
-        where = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
-        raise InputError(path, where, f"unknown key (known: {', '.join(sorted(names))})")
-    kwargs = {}
-    for name in sorted(data):
-        fld = f"{prefix}.{name}" if prefix else name
-        kwargs[name] = _convert(data[name], hints[name], path, fld, base_dir)
-    obj = cls(**kwargs)
-    _validate_one(obj, path, prefix)
-    return obj
-
-
-_NON_NEGATIVE = ("sigma", "rate_per_min", "gain", "duration", "offset", "points", "gap",
-                 "height_px", "depth_m", "ref_")
-
-
-def _generic_checks(obj: Any) -> None:
-    """Checks that follow from the naming rules: ``_prob``/``_frac`` in [0, 1]; sigmas,
-    rates, gains, durations and counts of points non-negative; correlation times positive;
-    ``x_min_u <= x_max_u``."""
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            continue
-        n = f.name
-        if n.endswith(("_prob", "_frac")):
-            _require(0.0 <= v <= 1.0, n, f"must be in [0, 1], got {v}")
-        elif "corr_time" in n:
-            _require(v > 0.0, n, f"must be > 0, got {v}")
-        elif any(k in n for k in _NON_NEGATIVE):
-            _require(v >= 0.0, n, f"must be >= 0, got {v}")
-        other = n.replace("_min_", "_max_") if "_min_" in n else (
-            n[:-4] + "_max" if n.endswith("_min") else None)
-        if other and hasattr(obj, other):
-            _require(v <= getattr(obj, other), n, f"must be <= {other} "
-                                                 f"({getattr(obj, other)}), got {v}")
-
-
-def _validate_one(obj: Any, path: str, prefix: str) -> None:
-    try:
-        _generic_checks(obj)
-        check = getattr(obj, "validate", None)
-        if check is not None:
-            check()
-    except ParamError as e:
-        raise InputError(path, f"{prefix}.{e.field}" if prefix else e.field, e.reason) from None
-
-
 def validate_params(params: SceneParams, path: str = "<params>") -> None:
-    """Run every section's range checks; raise ``InputError`` naming the field."""
-    for f in dataclasses.fields(params):
-        sec = getattr(params, f.name)
-        if dataclasses.is_dataclass(sec):
-            _validate_one(sec, path, f.name)
-            for g in dataclasses.fields(sec):
-                sub = getattr(sec, g.name)
-                if dataclasses.is_dataclass(sub):
-                    _validate_one(sub, path, f"{f.name}.{g.name}")
-    for i, g in enumerate(params.people.sync_groups):
-        _validate_one(g, path, f"people.sync_groups[{i}]")
-
-
-def _read_yaml(path: Path, fld: str) -> Any:
-    if not path.is_file():
-        raise InputError(path, fld, "file not found")
-    try:
-        return yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise InputError(path, "yaml", f"not valid YAML ({str(e).splitlines()[0]})") from None
+    """Re-run every section's range checks; raise ``InputError`` naming the field."""
+    check_params(params, path)
 
 
 def load_scene_params(name_or_path: str | Path) -> SceneParams:
@@ -629,16 +537,5 @@ def load_scene_params(name_or_path: str | Path) -> SceneParams:
         InputError: unknown preset, unreadable or malformed YAML, unknown key, wrong type,
             out-of-range value.
     """
-    p = Path(name_or_path)
-    if p.suffix not in (".yaml", ".yml") and not p.exists():
-        preset = PRESET_DIR / f"{name_or_path}.yaml"
-        if not preset.is_file():
-            known = sorted(q.stem for q in PRESET_DIR.glob("*.yaml") if q.stem != "frontends")
-            raise InputError(str(name_or_path), "scene",
-                             f"no such preset or file (presets: {', '.join(known)})")
-        p = preset
-    data = _read_yaml(p, "scene")
-    params = _build(SceneParams, data, str(p), "", p.parent)
-    params = dataclasses.replace(params, source=str(p))
-    validate_params(params, str(p))
-    return params
+    path = resolve_preset(name_or_path, PRESET_DIR, hidden=("frontends",))
+    return dataclasses.replace(load_params(SceneParams, path), source=str(path))

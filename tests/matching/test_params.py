@@ -24,9 +24,9 @@ def test_partial_dict_overrides():
     ("optmatch:\n  n_iterations: 2\n", "optmatch.n_iterations"),        # unknown key
     ("gate:\n  translation_var_cm2: lots\n", "gate.translation_var_cm2"),  # wrong type
     ("pnp:\n  method: dlt\n", "pnp.method"),                              # not a choice
-    ("pnp:\n  min_points: 3\n", "pnp"),                                   # out of range
-    ("gate:\n  window_frames: 4\n", "gate"),                              # must be odd
-    ("rejection:\n  max_reproj_m: -1\n", "rejection"),
+    ("pnp:\n  min_points: 3\n", "pnp.min_points"),                        # out of range
+    ("gate:\n  window_frames: 4\n", "gate.window_frames"),                # must be odd
+    ("rejection:\n  max_reproj_m: -1\n", "rejection.max_reproj_m"),
     ("similarity: [1, 2]\n", "similarity"),                               # not a mapping
     ("timing: {max_gap_s: 0.1\n", "yaml"),                                # broken YAML
 ])
@@ -36,7 +36,7 @@ def test_bad_yaml_raises_input_error(tmp_path, text, field):
     with pytest.raises(InputError) as e:
         load_pcm_params(path)
     assert e.value.path == str(path)
-    assert e.value.field.rstrip(".") == field   # config.py ends a section name with "."
+    assert e.value.field == field
     assert str(path) in str(e.value)
 
 

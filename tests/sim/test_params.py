@@ -58,7 +58,13 @@ def test_every_config_key_has_a_unit():
      "must be in [0, 1]"),
     ("lidar:\n  vfov_min_deg: 10\n  vfov_max_deg: -10\n", "lidar.vfov_min_deg", "vfov"),
     ("people: [1, 2\n", "yaml", "not valid YAML"),
-    ("- just\n- a list\n", "<top>", "expected a mapping"),
+    ("- just\n- a list\n", "<root>", "expected a mapping"),
+    ("people:\n  sync_groups:\n    - {count: 3, spacing_m: 0.6}\n",
+     "people.sync_groups[0].spacing_m", "must be >= min_separation_m"),
+    ("lidar:\n  rate_hz: .nan\n", "lidar.rate_hz", "must be finite"),
+    ("people:\n  area_size_m: [1.0]\n", "people.area_size_m", "expected 2 values"),
+    ("cameras: 3\n", "cameras", "expected a mapping or a file path"),
+    ("source: x.yaml\n", "source", "unknown key"),
 ])
 def test_malformed_yaml_names_the_field(tmp_path, text, field, reason):
     path = tmp_path / "scene.yaml"
@@ -91,10 +97,22 @@ def test_overrides_apply_and_validate():
         load_scene_params("tiny").with_overrides(frames=0)
 
 
-def test_dataclass_defaults_are_the_shipped_frontends_file():
-    from freecap_graph.sim.params import FrontendParams, _build
+def test_missing_included_file_is_named(tmp_path):
+    (tmp_path / "scene.yaml").write_text("frontends: nope.yaml\n")
+    with pytest.raises(InputError) as e:
+        load_scene_params(tmp_path / "scene.yaml")
+    assert e.value.path.endswith("nope.yaml") and e.value.field == "frontends"
+    assert "not found" in e.value.reason
 
-    path = PRESET_DIR / "frontends.yaml"
-    loaded = _build(FrontendParams, yaml.safe_load(path.read_text()), str(path), "",
-                    PRESET_DIR)
-    assert loaded == FrontendParams()
+
+def test_overrides_out_of_range_name_the_field():
+    with pytest.raises(InputError) as e:
+        load_scene_params("tiny").with_overrides(persons=0)
+    assert e.value.path.endswith("tiny.yaml") and e.value.field == "people.count"
+
+
+def test_dataclass_defaults_are_the_shipped_frontends_file():
+    from freecap_graph.io.config import load_params
+    from freecap_graph.sim.params import FrontendParams
+
+    assert load_params(FrontendParams, PRESET_DIR / "frontends.yaml") == FrontendParams()
