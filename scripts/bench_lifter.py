@@ -71,7 +71,7 @@ def main(argv=None) -> int:
     if args.cmu:
         import dataclasses
 
-        from freecap_graph.body.motion import retarget_bvh_folder
+        from freecap_graph.body.retarget import retarget_bvh_folder
 
         clips = retarget_bvh_folder(args.cmu, model, 30.0)
         runs += [("cmu", seed, clips) for seed in args.seeds]

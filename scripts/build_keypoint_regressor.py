@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from freecap_graph.body.model import load_body_model
-from freecap_graph.body.motion import PROCEDURAL_KINDS, procedural_motion
+from freecap_graph.body.procedural import PROCEDURAL_KINDS, procedural_motion
 from freecap_graph.core.skeleton import COCO17, SMPL24
 
 # For each COCO keypoint: the SMPL joints its combination may use (at most two are chosen).

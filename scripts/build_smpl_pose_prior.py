@@ -23,7 +23,7 @@ import numpy as np
 
 from freecap_graph.body.fit import POSE_PRIOR_PATH
 from freecap_graph.body.model import load_body_model
-from freecap_graph.body.motion import PROCEDURAL_KINDS, procedural_motion
+from freecap_graph.body.procedural import PROCEDURAL_KINDS, procedural_motion
 from freecap_graph.io.atomic import atomic_savez
 
 logger = logging.getLogger("build_smpl_pose_prior")

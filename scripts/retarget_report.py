@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from freecap_graph.body.model import load_body_model
-from freecap_graph.body.motion import retarget_bvh
+from freecap_graph.body.retarget import retarget_bvh
 from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.io.atomic import atomic_write_text
 from freecap_graph.io.errors import InputError

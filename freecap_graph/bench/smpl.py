@@ -116,7 +116,7 @@ def procedural_cases(model, kinds: Sequence[str], seeds: Sequence[int], duration
                      rate_hz: float, noise_sigma_mm: float, noise_corr: float
                      ) -> list[Case]:
     """Held-out procedural clips placed in the world (see module docs)."""
-    from freecap_graph.body.motion import PROCEDURAL_KINDS, procedural_motion
+    from freecap_graph.body.procedural import PROCEDURAL_KINDS, procedural_motion
 
     # Clips are made at a multiple of the rate near 30 fps and subsampled (the procedural
     # root path is smoother that way, as in the simulator, which samples 30 fps motions).
@@ -325,7 +325,7 @@ def run_smpl_benchmark(kinds: Sequence[str] | None = None, seeds: Sequence[int] 
         ``settings``.
     """
     from freecap_graph.body.model import load_body_model
-    from freecap_graph.body.motion import PROCEDURAL_KINDS
+    from freecap_graph.body.procedural import PROCEDURAL_KINDS
 
     model = model if model is not None else load_body_model("anny24")
     params = params or load_smpl_solver_params()

@@ -35,7 +35,8 @@ def register(sub) -> None:
 
 def load_motion(path: str, model, fps: float):
     """A motion file as a ``Motion`` at ``fps``: BVH (retargeted) or AMASS ``.npz``."""
-    from freecap_graph.body.motion import load_amass_npz, retarget_bvh
+    from freecap_graph.body.amass import load_amass_npz
+    from freecap_graph.body.retarget import retarget_bvh
     from freecap_graph.io.errors import InputError
 
     p = Path(path)

@@ -303,7 +303,7 @@ def build_scene(params: SceneParams, seed: int, model, motions: Sequence = ()) -
     Raises:
         PlacementError: no valid trajectory for someone after ``placement_attempts`` tries.
     """
-    from freecap_graph.body.motion import procedural_motion
+    from freecap_graph.body.procedural import procedural_motion
 
     pp = params.people
     rate = pp.motion_rate_hz

@@ -223,7 +223,7 @@ def make_dataset(cfg: GenConfig, cache_dir: Path | None = DEFAULT_CACHE_DIR) -> 
     model = load_body_model("anny24")
     cmu = []
     if cfg.cmu_dir:
-        from freecap_graph.body.motion import retarget_bvh_folder
+        from freecap_graph.body.retarget import retarget_bvh_folder
 
         cmu = retarget_bvh_folder(cfg.cmu_dir, model, 30.0)
         logger.info("%d CMU clips from %s", len(cmu), cfg.cmu_dir)

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from freecap_graph.body.model import BodyModel
-from freecap_graph.body.motion import PROCEDURAL_KINDS, procedural_motion
+from freecap_graph.body.procedural import PROCEDURAL_KINDS, procedural_motion
 
 logger = logging.getLogger(__name__)
 

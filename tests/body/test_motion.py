@@ -11,16 +11,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from freecap_graph.body.amass import load_amass_npz, save_amass_npz
 from freecap_graph.body.model import load_body_model
-from freecap_graph.body.motion import (
-    CMU_UNIT_M,
-    PROCEDURAL_KINDS,
-    Motion,
-    load_amass_npz,
-    procedural_motion,
-    retarget_bvh,
-    save_amass_npz,
-)
+from freecap_graph.body.motion import Motion
+from freecap_graph.body.procedural import PROCEDURAL_KINDS, procedural_motion
+from freecap_graph.body.retarget import CMU_UNIT_M, retarget_bvh
 from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.io.bvh import BvhMotion, write_bvh
 from freecap_graph.io.errors import InputError

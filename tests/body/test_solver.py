@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from freecap_graph.body import fit as ft
 from freecap_graph.body.model import BodyModel, load_body_model
-from freecap_graph.body.motion import procedural_motion
+from freecap_graph.body.procedural import procedural_motion
 from freecap_graph.body.solver import (
     CheckpointError,
     SmplSolverParams,

@@ -16,7 +16,8 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 
-from freecap_graph.body.motion import procedural_motion, save_amass_npz
+from freecap_graph.body.amass import save_amass_npz
+from freecap_graph.body.procedural import procedural_motion
 from freecap_graph.core.skeleton import COCO17, mapping_to_smpl
 from freecap_graph.core.types import (
     Association,

@@ -14,7 +14,7 @@ from safetensors.torch import save_file
 from scipy.spatial.transform import Rotation
 
 from freecap_graph.body.model import BodyModel, load_body_model
-from freecap_graph.body.motion import procedural_motion
+from freecap_graph.body.procedural import procedural_motion
 from freecap_graph.body.solver import (
     CheckpointError,
     SmplSolverParams,
