@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 import time
 from pathlib import Path
@@ -55,6 +54,7 @@ from learned.lidar_pose.data import (
     view_frame_points,
 )
 from learned.lidar_pose.net import LidarPoseNet, NetConfig, Outputs, WindowInputs
+from learned.training import Progress, fit, start_run, warmup_cosine
 
 logger = logging.getLogger("learned.lidar_pose.train")
 
@@ -183,8 +183,7 @@ def mean_pose(sampler: WindowSampler, batches: int = 8) -> tuple[torch.Tensor, t
 def train(out: Path, gen: GenConfig, cfg: NetConfig, steps: int, batch: int, seed: int,
           lr: float, val_sessions: int, cache: Path | None, log_every: int,
           mirror_prob: float = 0.0) -> dict:
-    torch.set_num_threads(1)
-    torch.manual_seed(seed)
+    start_run(seed)
     t_start = time.perf_counter()
     model = load_body_model("anny24")
     ds = make_dataset(gen, cache)
@@ -205,26 +204,18 @@ def train(out: Path, gen: GenConfig, cfg: NetConfig, steps: int, batch: int, see
     rel0, root0 = mean_pose(sampler)
     net.set_mean_pose(rel0, root0)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    warm = max(1, steps // 20)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min(1.0, (s + 1) / warm)
-        * (0.03 + 0.97 * 0.5 * (1 + math.cos(math.pi * min(1.0, s / steps)))))
-    net.train()
-    run: dict[str, float] = {}
-    for step in range(1, steps + 1):
+    sched = warmup_cosine(opt, steps, max(1, steps // 20), floor=0.03)
+
+    def step_loss() -> tuple[torch.Tensor, dict[str, float]]:
         inp, tgt = sampler.sample(batch)
-        loss, parts = compute_loss(net(inp), inp, tgt)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
-        sched.step()
-        for k, v in parts.items():
-            run[k] = 0.95 * run.get(k, v) + 0.05 * v
-        if step % log_every == 0 or step == steps:
-            logger.info("step %d/%d  loss %.4f  ps %.1f mm  root %.1f mm  rot %.4f  (%.0f s)",
-                        step, steps, float(loss.detach()), run["ps_mm"], 1000 * run["root"],
-                        run["rot"], time.perf_counter() - t_start)
+        return compute_loss(net(inp), inp, tgt)
+
+    def on_log(p: Progress) -> None:
+        logger.info("step %d/%d  loss %.4f  ps %.1f mm  root %.1f mm  rot %.4f  (%.0f s)",
+                    p.step, p.steps, float(p.loss.detach()), p.running["ps_mm"],
+                    1000 * p.running["root"], p.running["rot"], time.perf_counter() - t_start)
+
+    fit(net, opt, sched, steps, step_loss, log_every, on_log, running_rate=0.05)
     net.eval()
     vals: dict[str, list[float]] = {}
     with torch.no_grad():

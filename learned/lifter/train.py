@@ -40,6 +40,7 @@ from freecap_graph.core.rotations import axis_angle_to_matrix
 from learned.lifter.checkpoint import save_checkpoint
 from learned.lifter.data import DEFAULT_CACHE_DIR, GenConfig, LifterSet, make_dataset
 from learned.lifter.net import LifterNet, NetConfig, fk_joints
+from learned.training import Progress, fit, start_run
 
 logger = logging.getLogger("learned.lifter.train")
 
@@ -107,8 +108,7 @@ def evaluate(net: LifterNet, sampler: WindowSampler, rest, parents, batches: int
 
 
 def train(args) -> dict:
-    torch.manual_seed(args.seed)
-    torch.set_num_threads(1)
+    start_run(args.seed)
     t_start = time.perf_counter()
     gen = GenConfig(scenes=args.scenes, duration_s=args.duration_s, cmu_dir=args.cmu,
                     perturb_sigma_rad=args.perturb_sigma_rad)
@@ -128,24 +128,27 @@ def train(args) -> dict:
     U, _, Vt = torch.linalg.svd(Rm)
     net.set_mean_pose(U @ Vt)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
+    # warm-up over 200 steps, cosine to 0 (computed as pi * s / steps, unlike
+    # training.warmup_cosine: the shipped lifter was trained with this arithmetic)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + 1) / 200) * 0.5 * (1 + math.cos(math.pi * s / args.steps)))
     t0 = time.perf_counter()
     hist = []
-    for step in range(args.steps):
+
+    def step_loss() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         out = losses(net, tr.batch(args.batch), rest, parents)
-        opt.zero_grad()
-        out["total"].backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
-        sched.step()
-        if (step + 1) % args.log_every == 0 or step + 1 == args.steps:
-            val = evaluate(net, va, rest, parents)
-            hist.append({"step": step + 1, "train_joint_mm": 1000 * out["joint"].item(),
-                         "val_joint_mm": 1000 * val["joint"], "val_rot": val["rot"]})
-            logger.info("step %d/%d: train joint %.1f mm, val joint %.1f mm, val rot %.3f "
-                        "(%.0f s)", step + 1, args.steps, 1000 * out["joint"].item(),
-                        1000 * val["joint"], val["rot"], time.perf_counter() - t0)
+        return out["total"], out
+
+    def on_log(p: Progress) -> None:
+        val = evaluate(net, va, rest, parents)
+        train_joint_mm = 1000 * p.parts["joint"].item()
+        hist.append({"step": p.step, "train_joint_mm": train_joint_mm,
+                     "val_joint_mm": 1000 * val["joint"], "val_rot": val["rot"]})
+        logger.info("step %d/%d: train joint %.1f mm, val joint %.1f mm, val rot %.3f "
+                    "(%.0f s)", p.step, p.steps, train_joint_mm, 1000 * val["joint"],
+                    val["rot"], time.perf_counter() - t0)
+
+    fit(net, opt, sched, args.steps, step_loss, args.log_every, on_log)
     training = {"command": " ".join(["python -m learned.lifter.train"] + sys.argv[1:]),
                 "gen": ds.info.get("gen"), "runs": len(ds.run_len),
                 "frames": int(ds.info.get("frames", 0)), "seed": args.seed,

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 import time
 from pathlib import Path
@@ -39,6 +38,7 @@ from learned.body_torch import TorchBodyModel
 from learned.smpl_solver.checkpoint import save_checkpoint
 from learned.smpl_solver.data import SENSOR_W, ClipSet, make_clips, vertex_normals, vertex_subset
 from learned.smpl_solver.net import NetConfig, SmplRegressorNet, canonicalise, to_world
+from learned.training import Progress, fit, start_run, warmup_cosine
 
 logger = logging.getLogger("learned.smpl_solver.train")
 
@@ -186,8 +186,7 @@ def compute_loss(net: SmplRegressorNet, fk: MatrixFK, batch: dict[str, torch.Ten
 
 def train(model: BodyModel, out: Path, steps: int, batch: int, seed: int, seeds: int,
           cfg: NetConfig, lr: float, num_vertices: int, log_every: int) -> dict:
-    torch.set_num_threads(1)
-    torch.manual_seed(seed)
+    start_run(seed)
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
     clips = make_clips(model, range(seeds), duration_s=10.0, fps=30.0, rng=rng)
@@ -201,29 +200,20 @@ def train(model: BodyModel, out: Path, steps: int, batch: int, seed: int, seeds:
     fk = MatrixFK(body, vidx, vertex_normals(model)[vidx])
     net = SmplRegressorNet(cfg)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    warm = max(1, steps // 20)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min(1.0, (s + 1) / warm)
-        * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, s / steps)))))
+    sched = warmup_cosine(opt, steps, max(1, steps // 20), floor=0.05)
     gen = torch.Generator().manual_seed(seed)
     sampler = WindowSampler(clips, cfg.window, gen, fk)
     val = WindowSampler(val_clips, cfg.window, torch.Generator().manual_seed(seed + 7), fk)
     val_batch = val.sample(256)
-    net.train()
-    run = {}
-    for step in range(1, steps + 1):
-        loss, parts = compute_loss(net, fk, sampler.sample(batch))
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
-        sched.step()
-        for k, v in parts.items():
-            run[k] = 0.98 * run.get(k, v) + 0.02 * v
-        if step % log_every == 0 or step == steps:
-            logger.info("step %d/%d  loss %.4f  beta %.3f  theta %.4f  mpjpe %.1f mm  "
-                        "(%.0f s)", step, steps, float(loss.detach()), run["beta"], run["theta"],
-                        1000 * run["mpjpe_m"], time.perf_counter() - t_start)
+
+    def on_log(p: Progress) -> None:
+        logger.info("step %d/%d  loss %.4f  beta %.3f  theta %.4f  mpjpe %.1f mm  (%.0f s)",
+                    p.step, p.steps, float(p.loss.detach()), p.running["beta"],
+                    p.running["theta"], 1000 * p.running["mpjpe_m"],
+                    time.perf_counter() - t_start)
+
+    fit(net, opt, sched, steps, lambda: compute_loss(net, fk, sampler.sample(batch)),
+        log_every, on_log, running_rate=0.02)
     net.eval()
     with torch.no_grad():
         vloss, vparts = compute_loss(net, fk, val_batch)
