@@ -1,10 +1,12 @@
-"""Residual and Jacobian tests for every factor the graph builds (see factor_mixin)."""
+"""The factor makers and sigma rules of ``factors.builders`` on their own: the
+constant-velocity and landmark factors against reference residuals and equivalent
+CustomFactors, the LiDAR and pixel sigmas, and the noise cache. The ``add_*`` builders
+are tested through the builder mixin (``test_builders_*.py``)."""
 
 from __future__ import annotations
 
 import math
 
-import cv2
 import gtsam
 import numpy as np
 import pytest
@@ -12,124 +14,8 @@ import pytest
 from freecap_graph.factors import builders as F
 from freecap_graph.factors import keys
 from freecap_graph.factors.params import GraphParams
-from tests.factors.factor_mixin import FactorTestMixin
 
 RNG_SEED = 7
-
-
-def _pose(rng, scale_t=2.0):
-    R = gtsam.Rot3.Expmap(rng.normal(scale=0.6, size=3))
-    return gtsam.Pose3(R, rng.normal(scale=scale_t, size=3))
-
-
-def _values(**kv):
-    v = gtsam.Values()
-    for k, x in kv.items():
-        v.insert(int(k[1:]) if k.startswith("k") else k, x)
-    return v
-
-
-class TestProjectionFactor(FactorTestMixin):
-    """GenericProjectionFactorCal3_S2 with the Gaussian model (the Huber variant is checked
-    below: the mixin's Jacobian check applies to the unweighted whitening)."""
-
-    def make(self):
-        rng = np.random.default_rng(RNG_SEED)
-        wTc = _pose(rng)
-        # a point in front of the camera
-        P = wTc.transformFrom(np.array([0.3, -0.2, 6.0]))
-        cal = gtsam.Cal3_S2(1000.0, 1000.0, 0.0, 960.0, 540.0)
-        uv = gtsam.PinholeCameraCal3_S2(wTc, cal).project(P)
-        ck, lk = keys.camera_key(0, 3), keys.joint_key(1, 4, 3)
-        f = gtsam.GenericProjectionFactorCal3_S2(uv, gtsam.noiseModel.Isotropic.Sigma(2, 3.0),
-                                                 ck, lk, cal)
-        gt = gtsam.Values()
-        gt.insert(ck, wTc)
-        gt.insert(lk, P)
-        v = gtsam.Values()
-        v.insert(ck, wTc.retract(rng.normal(scale=0.02, size=6)))
-        v.insert(lk, P + rng.normal(scale=0.05, size=3))
-        return f, gt, v
-
-    def test_matches_opencv_projection(self):
-        f, gt, v = self.make()
-        ck, lk = f.keys()
-        wTc, P = v.atPose3(ck), v.atPoint3(lk)
-        R, t = wTc.rotation().matrix(), wTc.translation()
-        K = np.array([[1000.0, 0, 960], [0, 1000, 540], [0, 0, 1]])
-        uv_cv, _ = cv2.projectPoints(P[None], cv2.Rodrigues(R.T)[0], -R.T @ t, K, np.zeros(5))
-        np.testing.assert_allclose(f.unwhitenedError(v) + f.measured(), uv_cv.ravel(), atol=1e-9)
-
-    def test_huber_error_is_rho_of_whitened_norm(self):
-        f, _, v = self.make()
-        nm = F.NoiseCache(1.345).robust_px(3.0)
-        fr = f.cloneWithNewNoiseModel(nm) if hasattr(f, "cloneWithNewNoiseModel") else None
-        e = np.linalg.norm(f.unwhitenedError(v)) / F._qsigma(3.0)
-        k = 1.345
-        rho = 0.5 * e * e if e <= k else k * (e - k / 2)
-        assert F._qsigma(3.0) == pytest.approx(3.0, rel=0.011)  # 2 % log-grid quantisation
-        assert fr.error(v) == pytest.approx(rho, rel=1e-9)
-
-
-class TestLidarPrior(FactorTestMixin):
-    def make(self):
-        rng = np.random.default_rng(RNG_SEED)
-        z = rng.normal(size=3)
-        k = keys.joint_key(0, 7, 11)
-        f = gtsam.PriorFactorPoint3(k, z, F.NoiseCache(1.345).iso(3, 0.05))
-        gt = gtsam.Values()
-        gt.insert(k, z)
-        v = gtsam.Values()
-        v.insert(k, z + rng.normal(scale=0.1, size=3))
-        return f, gt, v
-
-
-class TestBoneLength(FactorTestMixin):
-    def make(self):
-        rng = np.random.default_rng(RNG_SEED)
-        a = rng.normal(size=3)
-        b = a + np.array([0.1, -0.35, 0.05])
-        ka, kb = keys.joint_key(0, 1, 2), keys.joint_key(0, 4, 2)
-        f = gtsam.RangeFactor3(ka, kb, float(np.linalg.norm(b - a)),
-                               gtsam.noiseModel.Isotropic.Sigma(1, 0.02))
-        gt = gtsam.Values()
-        gt.insert(ka, a)
-        gt.insert(kb, b)
-        v = gtsam.Values()
-        v.insert(ka, a + rng.normal(scale=0.05, size=3))
-        v.insert(kb, b + rng.normal(scale=0.05, size=3))
-        return f, gt, v
-
-
-class TestCameraBetween(FactorTestMixin):
-    def make(self):
-        rng = np.random.default_rng(RNG_SEED)
-        x0 = _pose(rng)
-        k0, k1 = keys.camera_key(1, 0), keys.camera_key(1, 1)
-        f = gtsam.BetweenFactorPose3(k0, k1, gtsam.Pose3(), F.camera_between_noise(0.1, GraphParams()))
-        gt = gtsam.Values()
-        gt.insert(k0, x0)
-        gt.insert(k1, x0)
-        v = gtsam.Values()
-        v.insert(k0, x0.retract(rng.normal(scale=0.05, size=6)))
-        v.insert(k1, x0.retract(rng.normal(scale=0.05, size=6)))
-        return f, gt, v
-
-
-class TestCameraPrior(FactorTestMixin):
-    def make(self):
-        rng = np.random.default_rng(RNG_SEED)
-        x0 = _pose(rng)
-        k = keys.camera_key(0, 5)
-        graph = gtsam.NonlinearFactorGraph()
-        wTc = np.stack([np.eye(4)] * 5 + [x0.matrix()])
-        F.add_camera_priors(graph, 0, np.array([5]), wTc, GraphParams())
-        f = graph.at(0)
-        gt = gtsam.Values()
-        gt.insert(k, x0)
-        v = gtsam.Values()
-        v.insert(k, x0.retract(rng.normal(scale=0.1, size=6)))
-        return f, gt, v
 
 
 def cv_residual(x0, x1, x2, t, sigma):
@@ -286,35 +172,37 @@ def test_reprojection_sigma_inflated_by_offset():
     assert s[1] == pytest.approx(math.hypot(s0, 10.0))  # 6 cm at 6 m with f = 1000 px
 
 
-class TestCameraConstantVelocity(FactorTestMixin):
-    def make(self):
-        rng = np.random.default_rng(RNG_SEED)
-        x0 = _pose(rng)
-        xi = np.array([0.1, -0.2, 0.4, 1.0, 0.2, -0.1])
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        wTc = np.stack([x0.matrix(), x0.retract(xi * 0.1).matrix()])
-        F.add_camera_wnoa(graph, values, 0, np.array([0, 1]), np.array([0.0, 0.1]), wTc,
-                          GraphParams())
-        f = graph.at(1)  # graph.at(0) is the weak twist prior
-        gt = gtsam.Values()
-        for k in (keys.camera_key(0, 0), keys.camera_key(0, 1)):
-            gt.insert(k, gtsam.Pose3(wTc[0 if k == keys.camera_key(0, 0) else 1]))
-        for k in (keys.camera_velocity_key(0, 0), keys.camera_velocity_key(0, 1)):
-            gt.insert(k, xi)
-        v = gtsam.Values()
-        for k in gt.keys():
-            try:
-                v.insert(k, gt.atPose3(k).retract(rng.normal(scale=0.05, size=6)))
-            except RuntimeError:
-                v.insert(k, gt.atVector(k) + rng.normal(scale=0.1, size=6))
-        return f, gt, v
+class TestNoiseCache:
+    """Sigmas on a 2 % log grid (at most half a step, 1 %, from the one asked for), one
+    model per grid value, a Huber kernel of the given threshold on pixel models."""
 
-    def test_twists_initialised_from_finite_differences(self):
-        f, gt, _ = self.make()
-        rng = np.random.default_rng(RNG_SEED)
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        x0 = _pose(rng)
-        xi = np.array([0.1, -0.2, 0.4, 1.0, 0.2, -0.1])
-        wTc = np.stack([x0.matrix(), x0.retract(xi * 0.1).matrix()])
-        F.add_camera_wnoa(graph, values, 0, np.array([0, 1]), np.array([0.0, 0.1]), wTc, GraphParams())
-        np.testing.assert_allclose(values.atVector(keys.camera_velocity_key(0, 0)), xi, atol=1e-9)
+    def test_iso_is_within_half_a_step_and_shared(self):
+        cache = F.NoiseCache(1.345)
+        for s in (0.003, 0.05, 0.09, 1.0, 17.0):
+            m = cache.iso(3, s)
+            assert m.dim() == 3
+            np.testing.assert_allclose(m.sigmas(), s, rtol=0.0101)
+            q = float(m.sigmas()[0])  # a grid value: 0.1 % either side is the same model
+            assert cache.iso(3, q * 1.001) is m and cache.iso(3, q / 1.001) is m
+            assert cache.iso(3, q * 1.03) is not m
+            assert cache.iso(2, s) is not m
+
+    def test_robust_px_is_huber_on_the_sigma(self):
+        cache = F.NoiseCache(2.5)
+        m = cache.robust_px(3.0)
+        assert isinstance(m, gtsam.noiseModel.Robust)
+        assert isinstance(m.robust(), gtsam.noiseModel.mEstimator.Huber)
+        assert m.robust().weight(10.0) == pytest.approx(0.25)   # k / e above k
+        assert m.robust().weight(2.0) == 1.0
+        np.testing.assert_allclose(m.noise().sigmas(), 3.0, rtol=0.0101)
+        q = float(m.noise().sigmas()[0])
+        assert cache.robust_px(q * 1.001) is m and cache.robust_px(q * 1.03) is not m
+
+    def test_many_maps_each_entry_and_skips_non_finite(self):
+        cache = F.NoiseCache(1.345)
+        s = np.array([[0.05, np.inf], [np.nan, 0.2]])
+        iso, rob = cache.iso_many(3, s), cache.robust_px_many(s)
+        assert iso.shape == rob.shape == s.shape
+        assert iso[0, 1] is None and iso[1, 0] is None and rob[0, 1] is None
+        assert iso[0, 0] is cache.iso(3, 0.05) and iso[1, 1] is cache.iso(3, 0.2)
+        assert rob[1, 1] is cache.robust_px(0.2)
