@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from freecap_graph.core.types import LidarScans
+from learned.clips import load_cmu_clips, without_sync_groups
 
 logger = logging.getLogger(__name__)
 
@@ -261,24 +262,18 @@ def make_dataset(cfg: GenConfig, cache_dir: Path | None = DEFAULT_CACHE_DIR) -> 
     from freecap_graph.body.model import load_body_model
 
     model = load_body_model("anny24")
-    cmu = []
-    if cfg.cmu_dir:
-        from freecap_graph.body.retarget import retarget_bvh_folder
-
-        cmu = retarget_bvh_folder(cfg.cmu_dir, model, 30.0)
-        logger.info("%d CMU clips from %s", len(cmu), cfg.cmu_dir)
+    cmu = load_cmu_clips(cfg.cmu_dir, model, cfg.cmu_every)
     t0 = time.perf_counter()
     parts = []
     for i in range(cfg.sessions):
         seed = cfg.seed_base + i
         rng = np.random.default_rng(seed)
-        use_cmu = bool(cmu) and i % cfg.cmu_every == cfg.cmu_every - 1
+        use_cmu = cmu.used_in(i)
         frames = min(cfg.frames, 80) if use_cmu else cfg.frames
         params = session_params(seed, frames, rng)
         if use_cmu:
-            params = dataclasses.replace(params, people=dataclasses.replace(
-                params.people, sync_groups=()))
-        _, clouds, joints, bp = simulate_tracks(params, seed, cmu if use_cmu else (), model)
+            params = without_sync_groups(params)
+        _, clouds, joints, bp = simulate_tracks(params, seed, cmu.motions_for(i), model)
         parts.append((clouds, joints, bp))
         logger.info("session %d/%d (seed %d, %d people, %d beams%s): %.0f s", i + 1,
                     cfg.sessions, seed, len(joints), params.lidar.beams,

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from learned.clips import load_cmu_clips, without_sync_groups
+
 logger = logging.getLogger(__name__)
 
 NUM_KEYPOINTS = 17
@@ -221,27 +223,20 @@ def make_dataset(cfg: GenConfig, cache_dir: Path | None = DEFAULT_CACHE_DIR) -> 
     from freecap_graph.sim.scene import PlacementError
 
     model = load_body_model("anny24")
-    cmu = []
-    if cfg.cmu_dir:
-        from freecap_graph.body.retarget import retarget_bvh_folder
-
-        cmu = retarget_bvh_folder(cfg.cmu_dir, model, 30.0)
-        logger.info("%d CMU clips from %s", len(cmu), cfg.cmu_dir)
+    cmu = load_cmu_clips(cfg.cmu_dir, model, cfg.cmu_every)
     t0 = time.perf_counter()
     feats, poses, valids, scenes = [], [], [], []
     for i in range(cfg.scenes):
         seed = cfg.seed_base + i
         rng = np.random.default_rng(seed)
-        use_cmu = bool(cmu) and i % cfg.cmu_every == cfg.cmu_every - 1
+        use_cmu = cmu.used_in(i)
         for attempt in range(5):  # a crowded draw may not fit its area: draw again
             params = scene_params(seed, cfg.duration_s, rng)
             if use_cmu:
-                params = dataclasses.replace(params, people=dataclasses.replace(
-                    params.people, sync_groups=()))
+                params = without_sync_groups(params)
             try:
                 sigma = 0.0 if i % cfg.perturb_every == 0 else cfg.perturb_sigma_rad
-                tracks = simulate_camera_tracks(params, seed, cmu if use_cmu else (), model,
-                                                sigma)
+                tracks = simulate_camera_tracks(params, seed, cmu.motions_for(i), model, sigma)
                 break
             except PlacementError:
                 logger.info("scene %d: people did not fit (draw %d), drawing again", i, attempt)
