@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from freecap_graph.body.fit import POSE_PRIOR_PATH
 from freecap_graph.body.model import load_body_model
+from freecap_graph.body.pose_prior import POSE_PRIOR_PATH
 from freecap_graph.body.procedural import PROCEDURAL_KINDS, procedural_motion
 from freecap_graph.io.atomic import atomic_savez
 

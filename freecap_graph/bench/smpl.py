@@ -99,7 +99,7 @@ def _noise(rng: np.random.Generator, shape: tuple, sigma_m: float, corr: float) 
 def _visible_points(model, verts: np.ndarray, rng: np.random.Generator, num: int,
                     noise_m: float = 0.01) -> list[np.ndarray]:
     """Points on the sensor-facing part of each frame's mesh (vertices + noise)."""
-    from freecap_graph.body.fit import vertex_normals
+    from freecap_graph.body.fit_surface import vertex_normals
 
     out = []
     for v in verts:

@@ -39,237 +39,45 @@ from __future__ import annotations
 
 import logging
 import time
-import weakref
 from collections.abc import Sequence
-from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from freecap_graph.core.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from freecap_graph.body.fit_init import init_from_joints
+from freecap_graph.body.fit_kinematics import Kinematics, beta_jacobian, kinematics
+from freecap_graph.body.fit_linalg import damped_step
+from freecap_graph.body.fit_surface import (
+    point_surface,
+    prepare_points,
+    skin_vertices,
+)
+from freecap_graph.body.fit_types import (
+    NUM_BETAS,
+    NUM_JOINTS,
+    FitInputError,
+    FitParams,
+    FitResult,
+)
+from freecap_graph.body.pose_prior import PosePrior, load_pose_prior
+from freecap_graph.body.so3 import bmv, right_jacobian_inv, so3_log
+from freecap_graph.core.rotations import axis_angle_to_matrix, skew
 
 if TYPE_CHECKING:
     from freecap_graph.body.model import BodyModel
 
-logger = logging.getLogger(__name__)
+# The fit's entry points. ``init_from_joints`` and ``load_pose_prior`` live in ``fit_init``
+# and ``pose_prior``; they are named here too because callers reach them as ``fit.<name>``.
+__all__ = ["FitInputError", "FitParams", "FitResult", "PosePrior", "fit_smpl",
+           "init_from_joints", "load_pose_prior"]
 
-NUM_JOINTS = 24
-NUM_BETAS = 10
-ASSET_DIR = Path(__file__).resolve().parent / "assets"
-POSE_PRIOR_PATH = ASSET_DIR / "smpl_pose_prior.npz"
+logger = logging.getLogger(__name__)
 
 _REASSOCIATE_AFTER = (1, 2, 4, 8, 16)  # LM steps after which points are matched again
 _UNSEEN_PRIOR_SCALE = 0.05  # prior scale (in sigma^-1) for a rotation with nothing seen below
 
 
-class FitInputError(ValueError):
-    """Inputs to the fit have the wrong shape, convention or body model."""
-
-
-# --- parameters -------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class FitParams:
-    """Noise model and optimiser settings of ``fit_smpl`` (``configs/smpl/default.yaml``).
-
-    Attributes:
-        sigma_joint_m: standard deviation of an observed joint, per axis.
-        joint_huber_k: Huber threshold of a joint residual, in sigmas.
-        sigma_point_m: point-to-surface standard deviation of a LiDAR point.
-        point_huber_k: Huber threshold of a point residual, in sigmas.
-        max_points_per_frame: LiDAR points used per frame (an even subsample).
-        num_surface_vertices: coarse vertex subset of the first stage of the nearest-vertex
-            search (the match itself is a full-resolution vertex).
-        sigma_rot_accel_deg_s2: angular acceleration sigma of every local rotation (tangent
-            second difference / dt^2); <= 0 disables the term.
-        sigma_trans_accel_m_s2: root translation acceleration sigma; <= 0 disables it.
-        prior_sigma_scale: multiplies the learned pose-prior standard deviations (larger =
-            weaker prior); <= 0 disables the pose prior.
-        prior_min_sigma_deg: floor of every pose-prior standard deviation.
-        beta_prior_sigma: shape prior sigma in population standard deviations.
-        max_iters: Levenberg-Marquardt iterations.
-        rel_tol: stop when the cost decreases by less than this fraction.
-        cg_max_iters: conjugate-gradient iterations per step.
-        cg_rel_tol: conjugate-gradient relative residual tolerance.
-    """
-
-    sigma_joint_m: float = 0.03
-    joint_huber_k: float = 2.0
-    sigma_point_m: float = 0.02
-    point_huber_k: float = 1.5
-    max_points_per_frame: int = 48
-    num_surface_vertices: int = 1000
-    sigma_rot_accel_deg_s2: float = 1500.0
-    sigma_trans_accel_m_s2: float = 15.0
-    prior_sigma_scale: float = 1.0
-    prior_min_sigma_deg: float = 4.0
-    beta_prior_sigma: float = 1.0
-    max_iters: int = 12
-    rel_tol: float = 1e-3
-    cg_max_iters: int = 40
-    cg_rel_tol: float = 1e-3
-
-    def __post_init__(self) -> None:
-        for name in ("sigma_joint_m", "sigma_point_m", "joint_huber_k", "point_huber_k",
-                     "beta_prior_sigma", "prior_min_sigma_deg"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("max_points_per_frame", "num_surface_vertices", "max_iters",
-                     "cg_max_iters"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-
-
-# --- pose prior -------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class PosePrior:
-    """Gaussian prior on the local axis-angle of SMPL-24 joints 1..23.
-
-    Attributes:
-        mean: (23, 3) mean axis-angle, radians.
-        cov: (23, 3, 3) covariance, rad^2.
-        source: how it was made.
-    """
-
-    mean: np.ndarray
-    cov: np.ndarray
-    source: str = ""
-
-    def whitening(self, sigma_scale: float, min_sigma_deg: float) -> np.ndarray:
-        """(23, 3, 3) ``L`` with ``L^T L = inverse(floored, scaled cov)``."""
-        w, V = np.linalg.eigh(self.cov)
-        var = np.maximum(w, np.deg2rad(min_sigma_deg) ** 2) * sigma_scale ** 2
-        return np.swapaxes(V, -1, -2) / np.sqrt(var)[..., :, None]
-
-
-def load_pose_prior(path: str | Path | None = None) -> PosePrior:
-    """Load the shipped prior (``assets/smpl_pose_prior.npz``) or another file of that layout.
-
-    Raises:
-        FitInputError: missing file, wrong keys or another joint convention.
-    """
-    p = Path(path) if path is not None else POSE_PRIOR_PATH
-    if not p.is_file():
-        raise FitInputError(f"{p}: pose prior file not found (rebuild it with "
-                            "scripts/build_smpl_pose_prior.py)")
-    with np.load(p, allow_pickle=False) as d:
-        if "mean" not in d.files or "cov" not in d.files:
-            raise FitInputError(f"{p}: a pose prior needs keys 'mean' and 'cov'")
-        conv = str(d["joint_convention"]) if "joint_convention" in d.files else "smpl24"
-        if conv != "smpl24":
-            raise FitInputError(f"{p}: pose prior is for joint convention {conv!r}, "
-                                "expected 'smpl24'")
-        mean, cov = np.asarray(d["mean"], np.float64), np.asarray(d["cov"], np.float64)
-        source = str(d["source"]) if "source" in d.files else ""
-    if mean.shape != (NUM_JOINTS - 1, 3) or cov.shape != (NUM_JOINTS - 1, 3, 3):
-        raise FitInputError(f"{p}: expected mean (23, 3) and cov (23, 3, 3), got "
-                            f"{mean.shape}, {cov.shape}")
-    return PosePrior(mean, cov, source)
-
-
-# --- results ----------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class FitResult:
-    """Output of ``fit_smpl``.
-
-    Attributes:
-        theta: (F, 24, 3) local axis-angle, radians (joint 0: global orientation, world).
-        beta: (10,) shape.
-        trans: (F, 3) world translation, metres (SMPL meaning, see module docs).
-        joints: (F, 24, 3) fitted world joints, metres.
-        residual_joint_m: (F,) mean distance of the fitted to the observed joints (observed
-            joints only; NaN for a frame with none).
-        cost_history: total cost (0.5 sum of squared whitened residuals) per accepted step,
-            the first entry at the initial guess.
-        iterations: LM iterations run.
-        time_s: wall time of the fit.
-    """
-
-    theta: np.ndarray
-    beta: np.ndarray
-    trans: np.ndarray
-    joints: np.ndarray
-    residual_joint_m: np.ndarray
-    cost_history: tuple[float, ...]
-    iterations: int
-    time_s: float
-
-
-# --- SO(3) helpers ----------------------------------------------------------------------
-
-def _bmv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Batched matrix-vector product (..., m, n) @ (..., n) -> (..., m)."""
-    return np.matmul(A, x[..., None])[..., 0]
-
-
-def _log(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotations -> (..., 3) axis-angle; closed form, scipy near pi."""
-    c = np.clip((R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) * 0.5, -1.0, 1.0)
-    ang = np.arccos(c)
-    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
-                  R[..., 1, 0] - R[..., 0, 1]], axis=-1)
-    s = np.sin(ang)
-    small = ang < 1e-4
-    coef = np.where(small, 0.5 + ang ** 2 / 12.0, ang / (2.0 * np.where(small, 1.0, s)))
-    out = v * coef[..., None]
-    near_pi = ang > np.pi - 1e-3
-    if np.any(near_pi):
-        out[near_pi] = matrix_to_axis_angle(R[near_pi])
-    return out
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
-def _right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) inverse right Jacobian of SO(3): ``log(exp(phi) exp(d)) ~ phi + Jr^-1 d``."""
-    t2 = np.sum(phi * phi, axis=-1)
-    t = np.sqrt(t2)
-    small = t < 1e-4
-    ts = np.where(small, 1.0, t)
-    coef = np.where(small, 1.0 / 12.0,
-                    1.0 / ts ** 2 - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(np.where(small, 1.0, ts))))
-    K = _skew(phi)
-    return np.eye(3) + 0.5 * K + coef[..., None, None] * (K @ K)
-
-
-# --- kinematics -------------------------------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class _Kinematics:
-    """Model constants the fit needs (precomputed once per model)."""
-
-    parents: np.ndarray            # (24,)
-    joint_template: np.ndarray     # (24, 3)
-    joint_shapedirs: np.ndarray    # (24, 3, 10)
-    anc_or_self: np.ndarray        # (24, 24) bool [k, j]: j is k or an ancestor of k
-    strict_anc: np.ndarray         # (24, 24) bool [k, j]: j is a strict ancestor of k
-    leaves: np.ndarray             # joints with no children
-
-
-def _kinematics(model: BodyModel) -> _Kinematics:
-    par = np.asarray(model.parents, dtype=np.int64)
-    J = len(par)
-    anc = np.eye(J, dtype=bool)
-    for k in range(1, J):
-        anc[k] |= anc[par[k]]
-    strict = anc & ~np.eye(J, dtype=bool)
-    has_child = np.zeros(J, bool)
-    has_child[par[1:]] = True
-    return _Kinematics(par, np.asarray(model.joint_template, np.float64),
-                       np.asarray(model.joint_shapedirs[..., :NUM_BETAS], np.float64),
-                       anc, strict, np.flatnonzero(~has_child))
-
-
-def _fk(kin: _Kinematics, R: np.ndarray, beta: np.ndarray, trans: np.ndarray
+def _fk(kin: Kinematics, R: np.ndarray, beta: np.ndarray, trans: np.ndarray
         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Global rotations G (F, 24, 3, 3), joints p (F, 24, 3) and rest joints (24, 3)."""
     J_rest = kin.joint_template + kin.joint_shapedirs @ beta
@@ -286,272 +94,6 @@ def _fk(kin: _Kinematics, R: np.ndarray, beta: np.ndarray, trans: np.ndarray
     return G, p, J_rest
 
 
-def _beta_jacobian(kin: _Kinematics, G: np.ndarray) -> np.ndarray:
-    """(F, 24, 3, 10) d p_k / d beta."""
-    F = G.shape[0]
-    D = np.empty((F, NUM_JOINTS, 3, NUM_BETAS))
-    sd = kin.joint_shapedirs
-    D[:, 0] = sd[0]
-    for k in range(1, NUM_JOINTS):
-        q = kin.parents[k]
-        D[:, k] = D[:, q] + G[:, q] @ (sd[k] - sd[q])
-    return D
-
-
-# --- initial guess from joints (T-pose aligned to the bone directions) ------------------
-
-def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) smallest rotation taking unit a onto unit b."""
-    v = np.cross(a, b)
-    c = np.sum(a * b, axis=-1)
-    K = _skew(v)
-    denom = np.where(c > -1 + 1e-9, 1.0 + c, 1.0)
-    out = np.eye(3) + K + (K @ K) / denom[..., None, None]
-    flip = c <= -1 + 1e-9
-    if np.any(flip):
-        af = a[flip]
-        e = np.eye(3)[np.argmin(np.abs(af), axis=-1)]
-        ax = np.cross(af, e)
-        ax /= np.linalg.norm(ax, axis=-1, keepdims=True)
-        out[flip] = 2 * ax[..., :, None] * ax[..., None, :] - np.eye(3)
-    return out
-
-
-def _kabsch(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) rotations R minimising ``sum_i w_i |R a_i - b_i|^2``; a (C, 3), b (F, C, 3)."""
-    h = np.einsum("c,ci,fcj->fij", np.ones(len(a)), a, b * w[..., None])
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
-    diag = np.ones((len(b), 3))
-    diag[:, 2] = np.where(d == 0, 1.0, d)
-    return np.swapaxes(vt, -1, -2) @ (diag[..., :, None] * np.swapaxes(u, -1, -2))
-
-
-def init_from_joints(model: BodyModel, joints: np.ndarray, beta: np.ndarray | None = None,
-                     leaf_theta: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray,
-                                                                     np.ndarray]:
-    """Initial SMPL parameters without a regressor: the T-pose turned onto the bones.
-
-    Each joint with children gets the global rotation that takes its rest child offsets onto
-    the observed ones (Kabsch for several children, the smallest rotation from the parent's
-    frame for one child, so twist is inherited). Leaf joints get ``leaf_theta`` (default the
-    identity). ``beta`` defaults to the shape whose bone lengths best match the median
-    observed ones.
-
-    Args:
-        model: body model (24 joints).
-        joints: (F, 24, 3) world joints, NaN where missing.
-        beta: (10,) shape, or None to fit it to the bone lengths.
-        leaf_theta: (24, 3) local axis-angle used for the leaf joints (e.g. a prior mean).
-    Returns:
-        theta (F, 24, 3), beta (10,), trans (F, 3).
-    """
-    kin = _kinematics(model)
-    y = fill_missing_joints(joints)
-    F = y.shape[0]
-    if beta is None:
-        beta = beta_from_bone_lengths(model, joints)
-    J_rest = kin.joint_template + kin.joint_shapedirs @ beta
-    children = [np.flatnonzero(kin.parents == j) for j in range(NUM_JOINTS)]
-    G = np.empty((F, NUM_JOINTS, 3, 3))
-    for j in range(NUM_JOINTS):
-        ch = children[j]
-        Gp = np.broadcast_to(np.eye(3), (F, 3, 3)) if j == 0 else G[:, kin.parents[j]]
-        if len(ch) == 0:
-            G[:, j] = Gp
-            continue
-        rest = J_rest[ch] - J_rest[j]                       # (C, 3)
-        obs = y[:, ch] - y[:, j, None]                      # (F, C, 3)
-        rest_u = rest / np.linalg.norm(rest, axis=-1, keepdims=True)
-        n = np.linalg.norm(obs, axis=-1, keepdims=True)
-        obs_u = obs / np.where(n > 1e-9, n, 1.0)
-        if len(ch) == 1:
-            a = np.einsum("fij,j->fi", Gp, rest_u[0])
-            G[:, j] = _min_rotation(a, obs_u[:, 0]) @ Gp
-        else:
-            G[:, j] = _kabsch(rest_u, obs_u, np.ones((F, len(ch))))
-    R = G.copy()
-    R[:, 1:] = np.swapaxes(G[:, kin.parents[1:]], -1, -2) @ G[:, 1:]
-    theta = _log(R)
-    if leaf_theta is not None:
-        theta[:, kin.leaves] = leaf_theta[kin.leaves]
-    trans = y[:, 0] - J_rest[0]
-    return theta, np.asarray(beta, np.float64), trans
-
-
-def beta_from_bone_lengths(model: BodyModel, joints: np.ndarray, sigma_m: float = 0.01,
-                           beta_sigma: float = 1.0, iters: int = 8) -> np.ndarray:
-    """(10,) shape whose rest bone lengths best match the median observed bone lengths.
-
-    Gauss-Newton on ``(|J_k - J_parent(k)|(beta) - L_k) / sigma_m`` plus ``beta / beta_sigma``.
-    """
-    kin = _kinematics(model)
-    par = kin.parents[1:]
-    obs = np.linalg.norm(joints[:, 1:] - joints[:, par], axis=-1)  # (F, 23)
-    with np.errstate(all="ignore"):
-        L = np.nanmedian(np.where(np.isfinite(obs), obs, np.nan), axis=0)
-    ok = np.isfinite(L)
-    beta = np.zeros(NUM_BETAS)
-    if not np.any(ok):
-        return beta
-    sd = kin.joint_shapedirs[1:] - kin.joint_shapedirs[par]      # (23, 3, 10)
-    for _ in range(iters):
-        off = kin.joint_template[1:] - kin.joint_template[par] + sd @ beta
-        n = np.linalg.norm(off, axis=-1)
-        r = (n - L)[ok] / sigma_m
-        Jm = np.einsum("bc,bck->bk", off / n[:, None], sd)[ok] / sigma_m
-        A = Jm.T @ Jm + np.eye(NUM_BETAS) / beta_sigma ** 2
-        g = Jm.T @ r + beta / beta_sigma ** 2
-        beta = beta - np.linalg.solve(A, g)
-    return beta
-
-
-def fill_missing_joints(joints: np.ndarray) -> np.ndarray:
-    """Joints with NaN entries filled by linear interpolation in time (edges held); a joint
-    missing in every frame takes its parent chain's pelvis-relative rest offset (zeros)."""
-    y = np.array(joints, dtype=np.float64)
-    F = y.shape[0]
-    t = np.arange(F)
-    flat = y.reshape(F, -1)
-    for c in range(flat.shape[1]):
-        ok = np.isfinite(flat[:, c])
-        if ok.all():
-            continue
-        if ok.any():
-            flat[:, c] = np.interp(t, t[ok], flat[ok, c])
-    y = flat.reshape(y.shape)
-    if not np.all(np.isfinite(y)):
-        root = np.nanmean(y[:, 0], axis=0) if np.isfinite(y[:, 0]).any() else np.zeros(3)
-        y = np.where(np.isfinite(y), y, root)
-    return y
-
-
-# --- surface (points) -------------------------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class _Surface:
-    """The model surface for point terms: full-resolution vertex data plus a coarse,
-    evenly spread vertex subset for the first stage of the nearest-vertex search."""
-
-    v_template: np.ndarray   # (V, 3)
-    shapedirs: np.ndarray    # (V, 3, 10)
-    weights: np.ndarray      # (V, 24)
-    dominant: np.ndarray     # (V,) joint with the largest skinning weight
-    normals: np.ndarray      # (V, 3) rest normals
-    coarse: np.ndarray       # (S,) coarse vertex indices
-    candidates: np.ndarray   # (S, K) full vertices nearest to each coarse one (rest pose)
-
-
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(V, 3) area-weighted unit vertex normals of a mesh (V, 3) with faces (F, 3)."""
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    out = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(out, f[:, c], n)
-    return out / np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-12)
-
-
-_CANDIDATES_PER_COARSE = 32
-
-
-_SURFACES: weakref.WeakKeyDictionary[BodyModel, dict[int, _Surface]] = \
-    weakref.WeakKeyDictionary()
-
-
-def _surface(model: BodyModel, num: int) -> _Surface:
-    """The (cached) point-matching surface of ``model`` with ``num`` coarse vertices."""
-    per_model = _SURFACES.setdefault(model, {})
-    if num not in per_model:
-        per_model[num] = _build_surface(model, num)
-    return per_model[num]
-
-
-def _build_surface(model: BodyModel, num: int) -> _Surface:
-    from scipy.spatial import cKDTree
-
-    V = model.num_vertices
-    rng = np.random.default_rng(0)
-    # Even coverage: one vertex per voxel, then a fixed random subset of those.
-    v = model.v_template
-    idx = np.arange(V)
-    for voxel in (0.02, 0.03, 0.04, 0.06, 0.09):
-        key = np.floor(v / voxel).astype(np.int64)
-        _, first = np.unique(key, axis=0, return_index=True)
-        idx = np.sort(first)
-        if len(idx) <= 2 * num:
-            break
-    if len(idx) > num:
-        idx = np.sort(rng.choice(idx, num, replace=False))
-    k = min(_CANDIDATES_PER_COARSE, V)
-    cand = cKDTree(v).query(v[idx], k=k)[1].reshape(len(idx), k)
-    return _Surface(v, model.shapedirs[..., :NUM_BETAS], model.weights,
-                    np.argmax(model.weights, axis=1), vertex_normals(v, model.faces), idx,
-                    cand.astype(np.int64))
-
-
-def _skin(surf: _Surface, G: np.ndarray, p: np.ndarray, J_rest: np.ndarray,
-          beta: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Posed vertices and normals (normal turned by the dominant joint) of ``idx``.
-
-    Args:
-        idx: (S,) vertex indices shared by all frames, or (F, ...) per frame.
-    Returns:
-        (F, ..., 3) vertices and unit normals.
-    """
-    t = p - np.einsum("fjab,jb->fja", G, J_rest)                 # (F, 24, 3)
-    A = np.concatenate([G.reshape(*G.shape[:2], 9), t], axis=-1)  # (F, 24, 12)
-    v_rest = surf.v_template[idx] + surf.shapedirs[idx] @ beta
-    if idx.ndim == 1:
-        B = np.matmul(surf.weights[idx], A)                       # (F, S, 12)
-        Gd = G[:, surf.dominant[idx]]
-        v_rest = np.broadcast_to(v_rest, B.shape[:-1] + (3,))
-        n_rest = surf.normals[idx]
-    else:
-        F = G.shape[0]
-        flat = idx.reshape(F, -1)
-        B = np.matmul(surf.weights[flat], A).reshape(idx.shape + (12,))
-        fi = np.arange(F).reshape((F,) + (1,) * (idx.ndim - 1))
-        Gd = G[fi, surf.dominant[idx]]
-        n_rest = surf.normals[idx]
-    Rb = B[..., :9].reshape(B.shape[:-1] + (3, 3))
-    verts = _bmv(Rb, v_rest) + B[..., 9:]
-    normals = _bmv(Gd, np.broadcast_to(n_rest, Gd.shape[:-1]))
-    return verts, normals
-
-
-def _prepare_points(points: Sequence[np.ndarray | None] | None, F: int, max_n: int
-                    ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Dense (F, M, 3) points and (F, M) validity, evenly subsampled to at most max_n."""
-    if points is None:
-        return None
-    if len(points) != F:
-        raise FitInputError(f"points: expected a list of {F} arrays (one per frame) or None, "
-                            f"got {len(points)}")
-    sub = []
-    for f, pts in enumerate(points):
-        if pts is None:
-            sub.append(np.zeros((0, 3)))
-            continue
-        a = np.asarray(pts, dtype=np.float64)
-        if a.ndim != 2 or a.shape[1] != 3:
-            raise FitInputError(f"points[{f}]: expected (N, 3), got {a.shape}")
-        a = a[np.all(np.isfinite(a), axis=1)]
-        if len(a) > max_n:
-            a = a[np.linspace(0, len(a) - 1, max_n).astype(np.int64)]
-        sub.append(a)
-    M = max((len(a) for a in sub), default=0)
-    if M == 0:
-        return None
-    X = np.zeros((F, M, 3))
-    ok = np.zeros((F, M), bool)
-    for f, a in enumerate(sub):
-        X[f, :len(a)] = a
-        ok[f, :len(a)] = True
-    return X, ok
-
-
-# --- the problem ------------------------------------------------------------------------
-
 def _huber_weight(s: np.ndarray, k: float) -> np.ndarray:
     return np.where(s <= k, 1.0, k / np.maximum(s, 1e-12))
 
@@ -559,13 +101,6 @@ def _huber_weight(s: np.ndarray, k: float) -> np.ndarray:
 def _huber_cost(s: np.ndarray, k: float) -> np.ndarray:
     """0.5 * rho(s) with rho(s) = s^2 inside, 2 k s - k^2 outside (IRLS-consistent)."""
     return 0.5 * np.where(s <= k, s * s, 2 * k * s - k * k)
-
-
-def _neg_skew_into(out: np.ndarray, d: np.ndarray) -> None:
-    """Write ``-[d]_x`` into ``out[..., 3(row), 3(col)]`` (``out`` pre-zeroed)."""
-    out[..., 0, 1], out[..., 0, 2] = d[..., 2], -d[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = -d[..., 2], d[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = d[..., 1], -d[..., 0]
 
 
 class _Problem:
@@ -580,7 +115,7 @@ class _Problem:
     def __init__(self, model: BodyModel, joints: np.ndarray, points, rate_hz: float,
                  params: FitParams, prior: PosePrior | None, optimise_leaves: bool,
                  prior_mean_theta: np.ndarray | None = None) -> None:
-        self.kin = _kinematics(model)
+        self.kin = kinematics(model)
         self.p = params
         self.F = joints.shape[0]
         self.y = np.nan_to_num(joints)
@@ -591,8 +126,8 @@ class _Problem:
                              if optimise_leaves or j not in leaves], dtype=np.int64)
         self.A = len(self.act)
         self.n = 3 + 3 * self.A
-        self.pts = _prepare_points(points, self.F, params.max_points_per_frame)
-        self.surf = _surface(model, params.num_surface_vertices) if self.pts is not None \
+        self.pts = prepare_points(points, self.F, params.max_points_per_frame)
+        self.surf = point_surface(model, params.num_surface_vertices) if self.pts is not None \
             else None
         self.L_prior = None
         # prior on the optimised local joints (root excluded): positions in self.act
@@ -654,14 +189,14 @@ class _Problem:
             X, ok = self.pts
             if self.corr is None:
                 self.update_correspondences(G, p, J_rest, beta)
-            v, nv = _skin(self.surf, G, p, J_rest, beta, self.corr)            # (F, M, 3)
+            v, nv = skin_vertices(self.surf, G, p, J_rest, beta, self.corr)            # (F, M, 3)
             rp = np.sum(nv * (X - v), axis=-1) / prm.sigma_point_m              # (F, M)
             sp = np.where(ok, np.abs(rp), 0.0)
             cost += float(np.sum(_huber_cost(sp, prm.point_huber_k)))
         # pose prior
         if self.L_prior is not None:
-            phi = _log(R[:, self.act[self.prior_pos]])                          # (F, P, 3)
-            rpr = _bmv(self.L_prior, phi - self.mu_prior) * self.prior_w[..., None]
+            phi = so3_log(R[:, self.act[self.prior_pos]])                          # (F, P, 3)
+            rpr = bmv(self.L_prior, phi - self.mu_prior) * self.prior_w[..., None]
             cost += 0.5 * float(np.sum(rpr ** 2))
         # shape prior
         cost += 0.5 * float(np.sum((beta / prm.beta_prior_sigma) ** 2))
@@ -677,7 +212,7 @@ class _Problem:
         gf = np.zeros((F, n))
         # joints (normal equations from moments, see _joint_normal_equations)
         w = _huber_weight(s, prm.joint_huber_k) * self.y_ok / prm.sigma_joint_m ** 2
-        Jb = _beta_jacobian(kin, G)                                             # (F,24,3,10)
+        Jb = beta_jacobian(kin, G)                                             # (F,24,3,10)
         Hfb = self._joint_normal_equations(p, rj, w, Jb, Hff, gf)
         Jb2 = Jb.reshape(F, -1, NUM_BETAS)
         Jbw = Jb2 * np.repeat(w, 3, axis=1)[..., None]
@@ -693,10 +228,10 @@ class _Problem:
         # pose prior: d phi / d w = Jr^-1(phi) G^T (3x3 blocks on the diagonal)
         if self.L_prior is not None:
             Gp = self.G[:, self.prior_pos]
-            Jpr = (self.L_prior @ _right_jacobian_inv(phi) @ np.swapaxes(Gp, -1, -2)
+            Jpr = (self.L_prior @ right_jacobian_inv(phi) @ np.swapaxes(Gp, -1, -2)
                    * self.prior_w[..., None, None])
             Hpr = np.swapaxes(Jpr, -1, -2) @ Jpr
-            gpr = _bmv(np.swapaxes(Jpr, -1, -2), rpr)
+            gpr = bmv(np.swapaxes(Jpr, -1, -2), rpr)
             for i, a in enumerate(self.prior_pos):
                 c = 3 + 3 * a
                 Hff[:, c:c + 3, c:c + 3] += Hpr[:, i]
@@ -740,7 +275,7 @@ class _Problem:
         # translation rows
         idx3 = np.arange(3)
         Hff[:, idx3, idx3] = np.sum(w, axis=1)[:, None]
-        Hta = -_skew(M1 - M0[..., None] * pa)                                   # (F, A, 3, 3)
+        Hta = -skew(M1 - M0[..., None] * pa)                                   # (F, A, 3, 3)
         Hff[:, :3, 3:] = np.swapaxes(Hta, 1, 2).reshape(F, 3, 3 * A)
         Hff[:, 3:, :3] = np.swapaxes(Hff[:, :3, 3:], 1, 2)
         # rotation blocks of related pairs
@@ -772,13 +307,13 @@ class _Problem:
         """Nearest full-resolution vertex of every point, per frame.
 
         Two stages: the nearest coarse vertex (brute force, chunked), then the nearest of its
-        rest-pose neighbourhood (``_CANDIDATES_PER_COARSE`` full vertices), placed with
-        their dominant joint's transform.
+        rest-pose neighbourhood (``fit_surface.CANDIDATES_PER_COARSE`` full vertices),
+        placed with their dominant joint's transform.
         """
         X, ok = self.pts
         F, M = ok.shape
         surf = self.surf
-        coarse, _ = _skin(surf, G, p, J_rest, beta, surf.coarse)               # (F, S, 3)
+        coarse, _ = skin_vertices(surf, G, p, J_rest, beta, surf.coarse)               # (F, S, 3)
         near = np.zeros((F, M), dtype=np.int64)
         chunk = max(1, 2_000_000 // max(1, M * coarse.shape[1]))
         for f0 in range(0, F, chunk):
@@ -790,7 +325,7 @@ class _Problem:
         fi = np.arange(F)[:, None, None]
         k = surf.dominant[cand]
         v_rest = (surf.v_template + surf.shapedirs @ beta)[cand]
-        pos = _bmv(G[fi, k], v_rest - J_rest[k]) + p[fi, k]                     # (F, M, C, 3)
+        pos = bmv(G[fi, k], v_rest - J_rest[k]) + p[fi, k]                     # (F, M, C, 3)
         best = np.argmin(np.sum((pos - X[:, :, None]) ** 2, axis=-1), axis=-1)
         self.corr = np.take_along_axis(cand, best[..., None], axis=-1)[..., 0]
 
@@ -809,7 +344,7 @@ class _Problem:
         surf = self.surf
         W = surf.weights[self.corr]                                             # (F, M, 24)
         v_rest = surf.v_template[self.corr] + surf.shapedirs[self.corr] @ beta  # (F, M, 3)
-        t = p - _bmv(G, J_rest)                                                 # (F, 24, 3)
+        t = p - bmv(G, J_rest)                                                 # (F, 24, 3)
         T = (np.swapaxes((G.reshape(F, -1, 3) @ np.swapaxes(v_rest, 1, 2)).reshape(
             F, NUM_JOINTS, 3, M), 1, 3).swapaxes(2, 3) + t[:, None])            # (F,M,24,3)
         sub = self.sub
@@ -825,9 +360,9 @@ class _Problem:
         wgt = _huber_weight(sp, prm.point_huber_k) * ok
         JrwT = np.swapaxes(Jr * wgt[..., None], 1, 2)                           # (F, n, M)
         Hff += JrwT @ Jr
-        gf += _bmv(JrwT, rp)
+        gf += bmv(JrwT, rp)
         # beta: dv/dbeta = sum_k w_k (G_k (S_v - dJ_k) + dp_k)
-        Db = _beta_jacobian(kin, G)                                             # (F,24,3,10)
+        Db = beta_jacobian(kin, G)                                             # (F,24,3,10)
         Xk = Db - G @ kin.joint_shapedirs                                       # (F,24,3,10)
         Rb = (W @ G.reshape(F, NUM_JOINTS, 9)).reshape(F, M, 3, 3)
         dvb = Rb @ surf.shapedirs[self.corr] + (W @ Xk.reshape(F, NUM_JOINTS, -1)).reshape(
@@ -844,15 +379,15 @@ class _Problem:
         tangent space (F-2, A, 3), and the inter-frame rotations ``log(R_t^T R_t+1)``
         (F-1, A, 3)."""
         Ra = R[:, self.act]
-        phi = _log(np.swapaxes(Ra[:-1], -1, -2) @ Ra[1:])
+        phi = so3_log(np.swapaxes(Ra[:-1], -1, -2) @ Ra[1:])
         return trans[2:] - 2 * trans[1:-1] + trans[:-2], phi[1:] - phi[:-1], phi
 
     def _temporal_jacobians(self, phi: np.ndarray) -> None:
         """``d phi_t = B_t w_t+1 - C_t w_t`` with ``B = Jr^-1(phi) G_t+1^T``,
         ``C = Jl^-1(phi) G_t^T`` (exact first order; w in world axes)."""
         GT = np.swapaxes(self.G, -1, -2)
-        self.B = _right_jacobian_inv(phi) @ GT[1:]
-        self.C = _right_jacobian_inv(-phi) @ GT[:-1]
+        self.B = right_jacobian_inv(phi) @ GT[1:]
+        self.C = right_jacobian_inv(-phi) @ GT[:-1]
 
     def _rot_grad(self, wa: np.ndarray) -> np.ndarray:
         """J^T of the rotation accelerations applied to ``wa`` (F-2, A, 3) -> (F, A, 3)."""
@@ -861,8 +396,8 @@ class _Problem:
         u[:-1] -= wa
         BT, CT = np.swapaxes(self.B, -1, -2), np.swapaxes(self.C, -1, -2)
         out = np.zeros((self.F,) + wa.shape[1:])
-        out[1:] += _bmv(BT, u)
-        out[:-1] -= _bmv(CT, u)
+        out[1:] += bmv(BT, u)
+        out[:-1] -= bmv(CT, u)
         return out
 
     @staticmethod
@@ -885,7 +420,7 @@ class _Problem:
             out[:, :3] = self._d2t(self.w_tr * (t[2:] - 2 * t[1:-1] + t[:-2]))
         if self.w_rot > 0:
             w = x[:, 3:].reshape(F, self.A, 3)
-            dphi = _bmv(self.B, w[1:]) - _bmv(self.C, w[:-1])                   # (F-1, A, 3)
+            dphi = bmv(self.B, w[1:]) - bmv(self.C, w[:-1])                   # (F-1, A, 3)
             out[:, 3:] = self._rot_grad(self.w_rot * (dphi[1:] - dphi[:-1])).reshape(F, -1)
         return out
 
@@ -902,71 +437,18 @@ class _Problem:
         return c[:, None] * w[None]
 
     def solve(self, lin, lam: float) -> tuple[np.ndarray, np.ndarray]:
-        """Damped step (dx (F, n), db (10,)) by PCG with an arrowhead preconditioner."""
-        Hff, gf, Hfb, Hbb, gb = lin
-        n = gf.shape[1]
-        idx = np.arange(n)
-        tdiag = self.temporal_diag()
-        Dff = lam * np.maximum(Hff[:, idx, idx] + tdiag, 1e-6)
-        Hd = Hff.copy()
-        Hd[:, idx, idx] += Dff
-        Hbb_d = Hbb + np.diag(lam * np.maximum(np.diag(Hbb), 1e-6))
-        Pd = Hd.copy()
-        Pd[:, idx, idx] += tdiag
-        Pinv = np.linalg.inv(Pd)
-        PinvHfb = Pinv @ Hfb                                                    # (F, n, 10)
-        S = Hbb_d - np.tensordot(Hfb, PinvHfb, axes=([0, 1], [0, 1]))
-        S_inv = np.linalg.inv(S)
-        HfbT = np.swapaxes(Hfb, 1, 2)
+        """Damped step (dx (F, n), db (10,)) by PCG with an arrowhead preconditioner
+        (``fit_linalg.damped_step``)."""
         has_temporal = self.w_tr > 0 or self.w_rot > 0
-
-        def matvec(x, b):
-            yx = _bmv(Hd, x) + Hfb @ b
-            if has_temporal:
-                yx += self.temporal_apply(x)
-            yb = np.tensordot(Hfb, x, axes=([0, 1], [0, 1])) + Hbb_d @ b
-            return yx, yb
-
-        def precond(rx, rb):
-            z = _bmv(Pinv, rx)
-            zb = S_inv @ (rb - np.tensordot(HfbT, z, axes=([0, 2], [0, 1])))
-            return z - PinvHfb @ zb, zb
-
-        bx, bb = -gf, -gb
-        x, b = precond(bx, bb)
-        if not has_temporal:  # the preconditioner is the exact inverse
-            return x, b
-        ax, ab = matvec(x, b)
-        rx, rb = bx - ax, bb - ab
-        zx, zb = precond(rx, rb)
-        px, pb = zx.copy(), zb.copy()
-        rz = float(np.vdot(rx, zx) + rb @ zb)
-        tol2 = (self.p.cg_rel_tol ** 2) * float(np.vdot(bx, bx) + bb @ bb)
-        self.cg_iters = 0
-        for _ in range(self.p.cg_max_iters):
-            if float(np.vdot(rx, rx) + rb @ rb) <= tol2:
-                break
-            self.cg_iters += 1
-            qx, qb = matvec(px, pb)
-            pq = float(np.vdot(px, qx) + pb @ qb)
-            if pq <= 0:
-                break
-            alpha = rz / pq
-            x += alpha * px
-            b += alpha * pb
-            rx -= alpha * qx
-            rb -= alpha * qb
-            zx, zb = precond(rx, rb)
-            rz_new = float(np.vdot(rx, zx) + rb @ zb)
-            px = zx + (rz_new / rz) * px
-            pb = zb + (rz_new / rz) * pb
-            rz = rz_new
+        x, b, self.cg_iters = damped_step(lin, lam, self.temporal_diag(),
+                                          self.temporal_apply if has_temporal else None,
+                                          self.p.cg_max_iters, self.p.cg_rel_tol)
         return x, b
 
     def retract(self, R, beta, trans, dx, db):
         R2 = R.copy()
         w = dx[:, 3:].reshape(self.F, self.A, 3)
-        delta = _bmv(np.swapaxes(self.G, -1, -2), w)                            # local axes
+        delta = bmv(np.swapaxes(self.G, -1, -2), w)                            # local axes
         R2[:, self.act] = R[:, self.act] @ axis_angle_to_matrix(delta)
         return R2, beta + db, trans + dx[:, :3]
 
@@ -1033,7 +515,7 @@ def fit_smpl(model: BodyModel, joints: np.ndarray, init_theta: np.ndarray,
         history.append(cost)
         if rel < params.rel_tol and not reassociate:
             break
-    theta = _log(R)
+    theta = so3_log(R)
     res = np.linalg.norm(p - prob.y, axis=-1)
     cnt = prob.y_ok.sum(axis=1)
     res_f = np.where(cnt > 0, np.sum(np.where(prob.y_ok, res, 0.0), axis=1)

@@ -37,15 +37,10 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from freecap_graph.body.fit import (
-    FitInputError,
-    FitParams,
-    PosePrior,
-    fill_missing_joints,
-    fit_smpl,
-    init_from_joints,
-    load_pose_prior,
-)
+from freecap_graph.body.fit import fit_smpl
+from freecap_graph.body.fit_init import fill_missing_joints, init_from_joints
+from freecap_graph.body.fit_types import FitInputError, FitParams
+from freecap_graph.body.pose_prior import PosePrior, load_pose_prior
 from freecap_graph.core.plugins import CheckpointError, default_checkpoint, learned_component
 from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.core.types import SmplParams
