@@ -115,8 +115,8 @@ def test_q_matching_skips_pairs_whose_body_poses_disagree():
     i, k, i2, k2 = (np.searchsorted(lids, a), np.searchsorted(cids, b),
                     np.searchsorted(lids, a2), np.searchsorted(cids, b2))
     for f in range(0, core.num_frames, 15):          # OptMatch "voted" a swap every time
-        core.grid.add_pairs("votes", [a, a2], [b2, b])
-        core.grid.add_pairs("copresent", [a, a2, a, a2], [b2, b, b, b2])
+        core.stats.grid.add_pairs("votes", [a, a2], [b2, b])
+        core.stats.grid.add_pairs("copresent", [a, a2, a, a2], [b2, b, b, b2])
     _, _, with_veto = core.q_matching(lids, cids, pl, pc, S)
     _, _, without = core.q_matching(lids, cids, pl, pc)
     assert S[i, k2] < PARAMS.similarity.min_cosine and S[i2, k] < PARAMS.similarity.min_cosine

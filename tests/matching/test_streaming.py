@@ -11,13 +11,14 @@ import pytest
 from freecap_graph.core.forked import can_fork
 from freecap_graph.core.types import CameraPeople, LidarPeople
 from freecap_graph.matching.alignment import align_camera_frames
+from freecap_graph.matching.frame_store import slice_frames
 from freecap_graph.matching.params import (
     OptMatchParams,
     PcmParams,
     StreamingParams,
     TimingParams,
 )
-from freecap_graph.matching.pcm import PcmCore, _slice_frames, run_pcm
+from freecap_graph.matching.pcm import PcmCore, run_pcm
 from freecap_graph.matching.streaming import StreamingPCM
 from tests.matching.synth import make_scene
 
@@ -258,16 +259,17 @@ def test_background_recheck_hands_its_poses_to_the_matcher_cache(where):
     assert s.decisions and sum(s.decisions.values()) >= 2
     # the cache holds records the parent never computed: unrefined gate / rejection poses
     # (the parent only poses its online frames, refined)
-    unrefined = [k for k in core._pose_cache if k[2] is False]
+    unrefined = [k for k in core.poses.records if k[2] is False]
     assert unrefined
     key = unrefined[0]
-    rec = core._pose_cache.pop(key)
+    rec = core.poses.records.pop(key)
     f, pairs, refine = key
-    core._compute(pairs, np.array([f]), np.ones((len(pairs), 1), bool), {f: key}, refine)
-    again = core._pose_cache[key]
-    assert again[0] == rec[0]
-    np.testing.assert_allclose(again[1], rec[1], atol=1e-9)
-    np.testing.assert_allclose(again[2], rec[2], atol=1e-9)
+    core.poses.compute(core.frames, pairs, np.array([f]), np.ones((len(pairs), 1), bool),
+                       {f: key}, refine)
+    again = core.poses.records[key]
+    assert again.status == rec.status
+    np.testing.assert_allclose(again.R_cw, rec.R_cw, atol=1e-9)
+    np.testing.assert_allclose(again.t_cw, rec.t_cw, atol=1e-9)
 
 
 def test_pose_cache_marks_and_merge():
@@ -277,13 +279,13 @@ def test_pose_cache_marks_and_merge():
     core = s.core
     mark = core.pose_cache_mark()
     assert core.pose_cache_since(mark) == []
-    before = dict(core._pose_cache)
-    core._pose_cache[("x",)] = (1,)
+    before = dict(core.poses.records)
+    core.poses.records[("x",)] = (1,)
     assert core.pose_cache_since(mark) == [(("x",), (1,))]
     # merging keeps a record already there (records are a pure function of their key)
     core.merge_pose_cache([(("x",), (2,)), (("y",), (3,))])
-    assert core._pose_cache[("x",)] == (1,) and core._pose_cache[("y",)] == (3,)
-    assert all(core._pose_cache[k] is v for k, v in before.items())
+    assert core.poses.records[("x",)] == (1,) and core.poses.records[("y",)] == (3,)
+    assert all(core.poses.records[k] is v for k, v in before.items())
 
 
 # --- bounded memory (streaming.retain_all_frames off) -------------------------------------
@@ -344,18 +346,18 @@ def _live(scene, params, check):
 def _held(s: StreamingPCM) -> dict[str, int]:
     """How much per-frame state the matcher holds."""
     core = s.core
-    cache_frames = {k[0] for k in core._pose_cache}
+    cache_frames = {k[0] for k in core.poses.records}
     assert not cache_frames or min(cache_frames) >= core.first_frame
     assert all(f >= core.first_frame for f in core.matches)
     pres = (core.lidar_presence, core.camera_presence)
     return {
         "frames": core.num_frames - core.first_frame,
-        "chunk_frames": sum(cf.num_frames for cf in core._chunks),
-        "stamps": sum(len(t) for t in core._times),
+        "chunk_frames": sum(cf.num_frames for cf in core.frames.chunks),
+        "stamps": sum(len(t) for t in core.frames.times),
         "optmatch": len(core.matches),
         "cache_frames": len(cache_frames),
-        "cache": len(core._pose_cache),
-        "mirror": len(core._mirror),
+        "cache": len(core.poses.records),
+        "mirror": core.stats.mirror_memo_size,
         "per_frame": max(len(p._per_frame) for p in pres),
         "columns": max(p._a.shape[1] for p in pres),
         "rows": max(len(p.rows) for p in pres),
@@ -421,7 +423,7 @@ def test_forget_before_keeps_windowed_results():
     a = 0
     for n in [7, 1, 30, 13, 25, 40, 9] + [F]:           # chunks: forgetting splits some
         if a < F:
-            core.ingest(_slice_frames(cf, a, min(F, a + n)))
+            core.ingest(slice_frames(cf, a, min(F, a + n)))
             core.ensure_optmatch()
             a += n
     W = 50
@@ -570,18 +572,18 @@ def test_snapshot_decides_as_the_core_did_when_it_was_taken():
     cf = align_camera_frames(sc.lidar, cam.people, cam.intrinsics, params)
     F, half = cf.num_frames, cf.num_frames // 2
     core = PcmCore(cam.camera_id, cam.intrinsics, params)
-    core.ingest(_slice_frames(cf, 0, half))
+    core.ingest(slice_frames(cf, 0, half))
     core.ensure_optmatch()
     window = range(half - 50, half)
     snap = core.snapshot()
     d_then = core.decide(window)
     # the core goes on: more frames and OptMatch votes, poses, forgetting
-    core.ingest(_slice_frames(cf, half, F))
+    core.ingest(slice_frames(cf, half, F))
     core.ensure_optmatch()
     for f in range(half, F, 7):
         core.frame_pose(f, list(d_then.pairs))
     core.forget_before(window.start + 20)
-    cache, grid = dict(core._pose_cache), {n: a.copy() for n, a in core.grid._a.items()}
+    cache, grid = dict(core.poses.records), {n: a.copy() for n, a in core.stats.grid._a.items()}
     d = snap.decide(window)
     assert d.pairs == d_then.pairs and d.pairs
     assert snap.associations(d) == core.associations(d_then)
@@ -596,10 +598,10 @@ def test_snapshot_decides_as_the_core_did_when_it_was_taken():
     assert snap.num_frames == half and core.num_frames == F
     # (and the core's sums did move on: a decision sharing them would have seen it)
     lids, cids = dt.lidar_ids, dt.camera_ids
-    assert not np.array_equal(core.grid.get("votes", lids, cids), dt.votes)
+    assert not np.array_equal(core.stats.grid.get("votes", lids, cids), dt.votes)
     # the snapshot's work did not reach the core
-    assert core._pose_cache == cache and all(np.array_equal(grid[n], a)
-                                             for n, a in core.grid._a.items())
+    assert core.poses.records == cache and all(np.array_equal(grid[n], a)
+                                             for n, a in core.stats.grid._a.items())
 
 
 def test_a_stale_background_recheck_gives_the_same_stream(monkeypatch):
