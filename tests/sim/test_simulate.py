@@ -86,15 +86,23 @@ def test_point_labels_match_the_people(tiny_result, body_model):
 def test_camera_keypoints_follow_the_true_person(tiny_result):
     s = tiny_result.session
     gt = s.ground_truth
+    checked = {}
     for cam in s.cameras:
         truth = tiny_result.camera_truth[cam.camera_id]
+        checked[cam.camera_id] = 0
         for m, p in enumerate(gt.camera_track_person[cam.camera_id]):
             kp = cam.people.keypoints_px[m]
             seen = kp[..., 2] > 0
             if p < 0 or not seen.any():
                 continue
-            err = np.linalg.norm(kp[..., :2] - truth.view.uv_px[p], axis=-1)[seen]
-            assert np.median(err) < 15.0
+            err = [np.median(np.linalg.norm(kp[..., :2] - uv, axis=-1)[seen])
+                   for uv in truth.view.uv_px]                       # against every person
+            assert err[p] < 15.0
+            # the check tells people apart: another person's truth is far off
+            assert all(e > 15.0 for q, e in enumerate(err) if q != p), err
+            checked[cam.camera_id] += 1
+    # tiny: 2 people, each camera tracks both
+    assert checked == {cam.camera_id: 2 for cam in s.cameras}
 
 
 def test_camera_truth_projects_the_posed_model(tiny_result, body_model):
