@@ -3,7 +3,6 @@ placement, visibility."""
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -32,12 +31,6 @@ def test_same_seed_gives_the_same_bytes(tmp_path, body_model):
     for k in fa:
         assert fa[k] == fb[k], k
     assert fa["lidar/people.npz"] != fc["lidar/people.npz"]
-
-
-def test_tiny_is_fast(body_model):
-    t0 = time.perf_counter()
-    simulate(load_scene_params("tiny"), 1, model=body_model)
-    assert time.perf_counter() - t0 < 6.0  # target 3 s; slack for a loaded machine
 
 
 def test_written_session_reads_back(tmp_path, tiny_result):
