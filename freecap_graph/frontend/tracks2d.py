@@ -36,7 +36,7 @@ from scipy.optimize import linear_sum_assignment
 
 from freecap_graph.core.skeleton import NUM_BODY_POSE_JOINTS, get_convention
 from freecap_graph.core.types import CameraPeople
-from freecap_graph.io.config import load_params
+from freecap_graph.io.config import check_non_negative, check_positive, load_params, require
 from freecap_graph.io.keypoints2d import Detection2D, Keypoints2DSequence
 
 logger = logging.getLogger(__name__)
@@ -79,16 +79,12 @@ class Tracks2DParams:
     confirm_hits: int = 3
 
     def __post_init__(self) -> None:
-        for n in ("meas_sigma_frac", "accel_sigma_frac_per_s2", "init_vel_sigma_frac_per_s",
-                  "max_dist_frac"):
-            if not getattr(self, n) > 0:
-                raise ValueError(f"{n}: must be > 0")
-        if self.gate_growth_frac_per_s < 0 or self.min_common_keypoints < 1:
-            raise ValueError("gate_growth_frac_per_s must be >= 0, min_common_keypoints >= 1")
-        if not self.max_size_ratio >= 1:
-            raise ValueError("max_size_ratio: must be >= 1")
-        if self.max_coast_frames < 0 or self.confirm_hits < 1:
-            raise ValueError("max_coast_frames must be >= 0 and confirm_hits >= 1")
+        check_positive(self, "meas_sigma_frac", "accel_sigma_frac_per_s2",
+                       "init_vel_sigma_frac_per_s", "max_dist_frac")
+        check_non_negative(self, "gate_growth_frac_per_s", "max_coast_frames")
+        require(self.min_common_keypoints >= 1, "min_common_keypoints", "must be >= 1")
+        require(self.max_size_ratio >= 1, "max_size_ratio", "must be >= 1")
+        require(self.confirm_hits >= 1, "confirm_hits", "must be >= 1")
 
 
 def load_tracks2d_params(source: str | Path | dict | None = None) -> Tracks2DParams:

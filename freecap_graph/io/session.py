@@ -37,6 +37,7 @@ from freecap_graph.core.types import (
     SmplParams,
 )
 from freecap_graph.io.atomic import atomic_savez, atomic_write_text
+from freecap_graph.io.config import read_yaml
 from freecap_graph.io.errors import InputError
 
 FORMAT_NAME = "freecap-session"
@@ -157,16 +158,17 @@ def _wrap(path: Path, fn, *args, **kw):
 
 
 def read_manifest(session_dir: str | Path) -> dict:
+    """The checked header of a session's manifest (format, schema version, units).
+
+    The manifest is a versioned data file, not a config (``io.config``): keys it does not
+    know are ignored, and its entries name the ``.npz`` arrays, so ``read_session`` checks
+    each entry where it reads it.
+    """
     root = Path(session_dir)
     mpath = root / MANIFEST
     if not root.is_dir():
         raise InputError(root, "session", "not a directory")
-    if not mpath.is_file():
-        raise InputError(mpath, "session.yaml", "file not found")
-    try:
-        m = yaml.safe_load(mpath.read_text())
-    except yaml.YAMLError as e:
-        raise InputError(mpath, "yaml", f"not valid YAML ({str(e).splitlines()[0]})") from None
+    m = read_yaml(mpath, MANIFEST)
     if not isinstance(m, dict):
         raise InputError(mpath, "manifest", "top level must be a mapping")
     if m.get("format") != FORMAT_NAME:
@@ -182,7 +184,8 @@ def read_manifest(session_dir: str | Path) -> dict:
         raise InputError(mpath, "schema_version", f"invalid version {ver}")
     units = m.get("units", {})
     if units and units.get("length", "m") != "m":
-        raise InputError(mpath, "units.length", f"only metres are supported, got {units['length']!r}")
+        raise InputError(mpath, "units.length",
+                         f"only metres are supported, got {units['length']!r}")
     return m
 
 

@@ -11,23 +11,15 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Literal
 
-from freecap_graph.io.config import CONFIG_DIR, load_params
+from freecap_graph.io.config import (
+    CONFIG_DIR,
+    check_non_negative,
+    check_positive,
+    load_params,
+    require,
+)
 
 DEFAULT_CONFIG = CONFIG_DIR / "matching" / "pcm.yaml"
-
-
-def _positive(obj, *names: str) -> None:
-    for n in names:
-        v = getattr(obj, n)
-        if not v > 0:
-            raise ValueError(f"{n}: must be > 0, got {v!r}")
-
-
-def _non_negative(obj, *names: str) -> None:
-    for n in names:
-        v = getattr(obj, n)
-        if not v >= 0:
-            raise ValueError(f"{n}: must be >= 0, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -57,8 +49,8 @@ class TimingParams:
     offset_step_s: float = 0.0333
 
     def __post_init__(self) -> None:
-        _non_negative(self, "max_gap_s", "max_interp_span_s", "max_offset_s")
-        _positive(self, "offset_window_s", "offset_step_s")
+        check_non_negative(self, "max_gap_s", "max_interp_span_s", "max_offset_s")
+        check_positive(self, "offset_window_s", "offset_step_s")
 
 
 @dataclass(frozen=True)
@@ -77,7 +69,7 @@ class KeypointParams:
     try_flip: bool = True
 
     def __post_init__(self) -> None:
-        _non_negative(self, "min_conf_2d", "min_conf_3d")
+        check_non_negative(self, "min_conf_2d", "min_conf_3d")
 
 
 @dataclass(frozen=True)
@@ -93,9 +85,9 @@ class SimilarityParams:
     min_common_frames: int = 5
 
     def __post_init__(self) -> None:
-        if not -1.0 <= self.min_cosine <= 1.0:
-            raise ValueError(f"min_cosine: must be in [-1, 1], got {self.min_cosine}")
-        _positive(self, "min_common_frames")
+        require(-1.0 <= self.min_cosine <= 1.0, "min_cosine",
+                f"must be in [-1, 1], got {self.min_cosine}")
+        check_positive(self, "min_common_frames")
 
 
 @dataclass(frozen=True)
@@ -118,7 +110,7 @@ class AssignmentParams:
     complete: bool = True
 
     def __post_init__(self) -> None:
-        _non_negative(self, "max_fragment_overlap_frames")
+        check_non_negative(self, "max_fragment_overlap_frames")
 
 
 @dataclass(frozen=True)
@@ -146,10 +138,10 @@ class GateParams:
     enabled: bool = True
 
     def __post_init__(self) -> None:
-        _non_negative(self, "translation_var_cm2")
-        _positive(self, "stride_frames")
-        if self.window_frames < 3 or self.window_frames % 2 == 0:
-            raise ValueError(f"window_frames: must be odd and >= 3, got {self.window_frames}")
+        check_non_negative(self, "translation_var_cm2")
+        check_positive(self, "stride_frames")
+        require(self.window_frames >= 3 and self.window_frames % 2 == 1, "window_frames",
+                f"must be odd and >= 3, got {self.window_frames}")
 
 
 @dataclass(frozen=True)
@@ -185,12 +177,11 @@ class PnpParams:
     max_pose_err_m: float = 0.3
 
     def __post_init__(self) -> None:
-        if self.min_points < 4:
-            raise ValueError(f"min_points: must be >= 4 (PnP), got {self.min_points}")
-        if self.min_pair_points < 4:
-            raise ValueError(f"min_pair_points: must be >= 4, got {self.min_pair_points}")
-        _non_negative(self, "min_spread_ratio", "min_depth_m", "max_outlier_drops")
-        _positive(self, "frame_outlier_m", "max_pose_err_m")
+        require(self.min_points >= 4, "min_points", f"must be >= 4 (PnP), got {self.min_points}")
+        require(self.min_pair_points >= 4, "min_pair_points",
+                f"must be >= 4, got {self.min_pair_points}")
+        check_non_negative(self, "min_spread_ratio", "min_depth_m", "max_outlier_drops")
+        check_positive(self, "frame_outlier_m", "max_pose_err_m")
 
 
 @dataclass(frozen=True)
@@ -233,12 +224,11 @@ class OptMatchParams:
     contest_frames: int = 12
 
     def __post_init__(self) -> None:
-        _non_negative(self, "n_iter", "lambda0", "contested_z")
-        _positive(self, "stride_frames", "min_votes", "max_proposals", "max_refined",
-                  "max_rivals", "contest_frames")
-        if not 0.0 <= self.min_vote_fraction <= 1.0:
-            raise ValueError(f"min_vote_fraction: must be in [0, 1], "
-                             f"got {self.min_vote_fraction}")
+        check_non_negative(self, "n_iter", "lambda0", "contested_z")
+        check_positive(self, "stride_frames", "min_votes", "max_proposals", "max_refined",
+                       "max_rivals", "contest_frames")
+        require(0.0 <= self.min_vote_fraction <= 1.0, "min_vote_fraction",
+                f"must be in [0, 1], got {self.min_vote_fraction}")
 
 
 @dataclass(frozen=True)
@@ -271,10 +261,10 @@ class RejectionParams:
     stride_frames: int = 1
 
     def __post_init__(self) -> None:
-        _positive(self, "max_reproj_m", "min_frames", "stride_frames")
-        if self.smoothing_window_frames < 1 or self.smoothing_window_frames % 2 == 0:
-            raise ValueError("smoothing_window_frames: must be odd and >= 1, got "
-                             f"{self.smoothing_window_frames}")
+        check_positive(self, "max_reproj_m", "min_frames", "stride_frames")
+        require(self.smoothing_window_frames >= 1 and self.smoothing_window_frames % 2 == 1,
+                "smoothing_window_frames",
+                f"must be odd and >= 1, got {self.smoothing_window_frames}")
 
 
 @dataclass(frozen=True)
@@ -337,15 +327,12 @@ class StreamingParams:
     retain_all_frames: bool = True
 
     def __post_init__(self) -> None:
-        _positive(self, "recheck_every_frames", "recheck_unmatched_frames", "degrade_m",
-                  "degrade_frames",
-                  "min_recheck_gap_frames", "recheck_window_frames", "backlog_frames_per_call")
-        if self.decision_delay_frames < 0:
-            raise ValueError("decision_delay_frames: must be >= 0, got "
-                             f"{self.decision_delay_frames}")
-        if self.recheck_in not in ("thread", "process"):
-            raise ValueError("recheck_in: must be 'thread' or 'process', got "
-                             f"{self.recheck_in!r}")
+        check_positive(self, "recheck_every_frames", "recheck_unmatched_frames", "degrade_m",
+                       "degrade_frames", "min_recheck_gap_frames", "recheck_window_frames",
+                       "backlog_frames_per_call")
+        check_non_negative(self, "decision_delay_frames")
+        require(self.recheck_in in ("thread", "process"), "recheck_in",
+                f"must be 'thread' or 'process', got {self.recheck_in!r}")
 
 
 @dataclass(frozen=True)

@@ -317,6 +317,17 @@ def test_params_yaml_matches_defaults():
     assert load_lidar_frontend_params() == LidarFrontendParams()
 
 
+def test_params_out_of_range_name_the_field(tmp_path):
+    from freecap_graph.io.errors import InputError
+
+    path = tmp_path / "lidar.yaml"
+    path.write_text("cluster:\n  min_top_height_m: 3.0\n")
+    with pytest.raises(InputError) as e:
+        load_lidar_frontend_params(path)
+    assert (e.value.path, e.value.field) == (str(path), "cluster.min_top_height_m")
+    assert e.value.reason == "must be <= max_top_height_m"
+
+
 def test_mot_counts_by_hand():
     def fr(tids, pids, req):
         return FrameHypotheses(np.array(tids, np.int64), np.array(pids, np.int64),

@@ -176,3 +176,17 @@ def test_bad_input_rejected():
         link_detections(frames, ts, "openpose_body25", Tracks2DParams())
     assert load_tracks2d_params() == Tracks2DParams()
     assert load_tracks2d_params({"max_coast_frames": 3}).max_coast_frames == 3
+
+
+@pytest.mark.parametrize("key, value", [("min_common_keypoints", 0), ("confirm_hits", 0),
+                                        ("gate_growth_frac_per_s", -1.0),
+                                        ("max_size_ratio", 0.5), ("meas_sigma_frac", 0.0)])
+def test_params_out_of_range_name_the_field(tmp_path, key, value):
+    from freecap_graph.io.errors import InputError
+
+    path = tmp_path / "t.yaml"
+    path.write_text(f"{key}: {value}\n")
+    with pytest.raises(InputError) as e:
+        load_tracks2d_params(path)
+    assert (e.value.path, e.value.field) == (str(path), key)
+    assert e.value.reason.startswith("must be")

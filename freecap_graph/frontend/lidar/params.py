@@ -11,14 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from freecap_graph.io.config import CONFIG_DIR, load_params
+from freecap_graph.io.config import CONFIG_DIR, load_params, require
 
 DEFAULT_CONFIG = CONFIG_DIR / "frontend" / "lidar.yaml"
-
-
-def _require(ok: bool, name: str, reason: str) -> None:
-    if not ok:
-        raise ValueError(f"{name}: {reason}")
 
 
 @dataclass(frozen=True)
@@ -45,11 +40,11 @@ class GroundParams:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        _require(self.inlier_dist_m > 0, "inlier_dist_m", "must be > 0")
-        _require(0 < self.max_tilt_deg < 90, "max_tilt_deg", "must be in (0, 90)")
-        _require(self.iterations >= 1, "iterations", "must be >= 1")
-        _require(self.max_score_points >= 3, "max_score_points", "must be >= 3")
-        _require(self.min_inliers >= 3, "min_inliers", "must be >= 3")
+        require(self.inlier_dist_m > 0, "inlier_dist_m", "must be > 0")
+        require(0 < self.max_tilt_deg < 90, "max_tilt_deg", "must be in (0, 90)")
+        require(self.iterations >= 1, "iterations", "must be >= 1")
+        require(self.max_score_points >= 3, "max_score_points", "must be >= 3")
+        require(self.min_inliers >= 3, "min_inliers", "must be >= 3")
 
 
 @dataclass(frozen=True)
@@ -95,13 +90,13 @@ class ClusterParams:
     def __post_init__(self) -> None:
         for n in ("max_height_m", "link_dist_m", "min_top_height_m", "max_person_extent_m",
                   "merge_capture_dist_m", "profile_slab_m"):
-            _require(getattr(self, n) > 0, n, "must be > 0")
-        _require(self.min_points >= 1, "min_points", "must be >= 1")
-        _require(self.min_top_height_m <= self.max_top_height_m, "min_top_height_m",
-                 "must be <= max_top_height_m")
-        _require(self.max_person_extent_m <= self.max_cluster_extent_m,
-                 "max_person_extent_m", "must be <= max_cluster_extent_m")
-        _require(self.kmeans_iterations >= 1, "kmeans_iterations", "must be >= 1")
+            require(getattr(self, n) > 0, n, "must be > 0")
+        require(self.min_points >= 1, "min_points", "must be >= 1")
+        require(self.min_top_height_m <= self.max_top_height_m, "min_top_height_m",
+                "must be <= max_top_height_m")
+        require(self.max_person_extent_m <= self.max_cluster_extent_m,
+                "max_person_extent_m", "must be <= max_cluster_extent_m")
+        require(self.kmeans_iterations >= 1, "kmeans_iterations", "must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -158,10 +153,10 @@ class TrackerParams:
     def __post_init__(self) -> None:
         for n in ("accel_sigma_m_per_s2", "meas_sigma_m", "init_vel_sigma_m_per_s",
                   "gate_dist_m", "gate_chi2", "min_track_separation_m"):
-            _require(getattr(self, n) > 0, n, "must be > 0")
-        _require(self.max_coast_frames >= 0, "max_coast_frames", "must be >= 0")
-        _require(self.confirm_hits >= 1, "confirm_hits", "must be >= 1")
-        _require(self.static_window_frames >= 0, "static_window_frames", "must be >= 0")
+            require(getattr(self, n) > 0, n, "must be > 0")
+        require(self.max_coast_frames >= 0, "max_coast_frames", "must be >= 0")
+        require(self.confirm_hits >= 1, "confirm_hits", "must be >= 1")
+        require(self.static_window_frames >= 0, "static_window_frames", "must be >= 0")
 
 
 @dataclass(frozen=True)
