@@ -74,8 +74,9 @@ def _config_fields(cls: type) -> dict[str, dataclasses.Field]:
 def to_input_error(err: Exception, path: str | Path, prefix: str, cls: type) -> InputError:
     """``InputError`` for an exception raised by ``cls(...)`` (section ``prefix`` of ``path``).
 
-    A message ``"field: reason"`` or ``"field reason"`` whose field is one of ``cls``'s names
-    the field ``prefix.field``; any other message names the section.
+    A message ``"field: reason"`` (``field`` may be dotted or indexed: ``groups[0].size``) or
+    ``"field must ..."`` whose field is one of ``cls``'s names the field ``prefix.field``;
+    any other message names the section.
     """
     msg = str(err)
     names = {f.name for f in dataclasses.fields(cls)}
@@ -83,7 +84,7 @@ def to_input_error(err: Exception, path: str | Path, prefix: str, cls: type) -> 
     if sep and _FIELD_PATH.fullmatch(head) and re.match(r"\w+", head).group() in names:
         return InputError(path, _join(prefix, head), rest)
     word, sep, rest = msg.partition(" ")
-    if sep and word in names:
+    if sep and word in names and rest.startswith("must "):
         return InputError(path, _join(prefix, word), rest)
     return InputError(path, prefix or _ROOT, msg)
 
