@@ -136,19 +136,18 @@ def _simulate_sessions(root: Path, n: int, scene: str, frames: int | None, seed:
 
 def _agreement(full, other) -> dict:
     """How far ``other`` is from ``full`` (both ``GraphSolution``)."""
-    fin_f = np.isfinite(full.joints_w).all((-1, -2))
-    fin_o = np.isfinite(other.joints_w).all((-1, -2))
-    both = fin_f & fin_o
-    d = 1e3 * np.linalg.norm(full.joints_w - other.joints_w, axis=-1)[both]
+    Jf, Jo = full.joints.joints_w, other.joints.joints_w
+    fin_f = np.isfinite(Jf).all((-1, -2))
+    both = fin_f & np.isfinite(Jo).all((-1, -2))
+    d = 1e3 * np.linalg.norm(Jf - Jo, axis=-1)[both]
     cams = {}
     for c, cid in enumerate(full.camera_ids):
-        v = full.camera_valid[c] & other.camera_valid[c]
-        dt = 100 * np.linalg.norm(full.camera_wTc[c][v, :3, 3] - other.camera_wTc[c][v, :3, 3],
-                                  axis=-1)
+        cf, co = full.cameras[c], other.cameras[c]
+        v = cf.valid & co.valid
+        dt = 100 * np.linalg.norm(cf.wTc[v, :3, 3] - co.wTc[v, :3, 3], axis=-1)
         cams[cid] = {"trans_median_cm": float(np.median(dt)) if dt.size else float("nan"),
                      "trans_p95_cm": float(np.percentile(dt, 95)) if dt.size else float("nan"),
-                     "valid_agreement": float(np.mean(full.camera_valid[c]
-                                                      == other.camera_valid[c]))}
+                     "valid_agreement": float(np.mean(cf.valid == co.valid))}
     return {"person_states_both": int(both.sum()), "person_states_single": int(fin_f.sum()),
             "joint_median_mm": float(np.median(d)) if d.size else float("nan"),
             "joint_p95_mm": float(np.percentile(d, 95)) if d.size else float("nan"),
@@ -157,11 +156,9 @@ def _agreement(full, other) -> dict:
 
 
 def _mpjpe(session, problem, sol) -> dict:
-    from freecap_graph.core.types import JointEstimates
     from freecap_graph.evaluation.session_eval import evaluate_joints
 
-    r = evaluate_joints(JointEstimates(problem.timestamps_s, problem.track_ids, sol.joints_w),
-                        session.ground_truth, 1.0 / session.lidar_rate_hz)
+    r = evaluate_joints(sol.joints, session.ground_truth, 1.0 / session.lidar_rate_hz)
     return {"mpjpe_ps_mm": r.mpjpe_ps_mm, "mpjpe_pst_mm": r.mpjpe_pst_mm}
 
 
@@ -233,8 +230,7 @@ def bench_long_session(length_s: float, *, scene: str = "humanm3_like", persons:
     session = simulate(scene_params, seed)
     sim_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    assoc, traj, offs, _ = run_matching(session, params.pcm)
-    problem = make_problem(session, assoc, traj, offs, params.graph)
+    problem = make_problem(session, run_matching(session, params.pcm), params.graph)
     pcm_s = time.perf_counter() - t0
     chunks = plan_chunks(problem.timestamps_s, chunking)
     out = {"length_s": length_s, "scene": scene, "persons": persons, "cameras": cameras,

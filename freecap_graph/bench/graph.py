@@ -67,30 +67,30 @@ def bench_graph_session(session: Session, cameras: list[int], params: PipelinePa
     lp = session.lidar_people
     out["lidar_frontend"] = {**_joint_metrics(session, lp.keypoints_w, lp.track_ids),
                              "cam_ate_cm": float("nan"), "cam_rot_deg": float("nan"), "ms_per_frame": 0.0}
-    assoc, traj, offs, _ = run_matching(session, params.pcm)
+    match = run_matching(session, params.pcm)
     # (a') the same graph with no camera
-    prob0 = make_problem(session, assoc, traj, offs, params.graph, cameras=())
+    prob0 = make_problem(session, None, params.graph)
     t0 = time.perf_counter()
     sol0 = solve_offline(prob0, params.graph)
-    out["lidar_graph"] = {**_joint_metrics(session, sol0.joints_w, prob0.track_ids),
+    out["lidar_graph"] = {**_joint_metrics(session, sol0.joints.joints_w, prob0.track_ids),
                           "cam_ate_cm": float("nan"), "cam_rot_deg": float("nan"),
                           "ms_per_frame": (time.perf_counter() - t0) / K * 1e3}
     all_ids = [c.camera_id for c in session.cameras]
-    o_assoc, o_traj, o_offs = oracle_inputs(session)
+    oracle = oracle_inputs(session)
     for C in cameras:
         ids = tuple(all_ids[:C])
-        prob = make_problem(session, assoc, traj, offs, params.graph, cameras=ids)
+        prob = make_problem(session, match, params.graph, cameras=ids)
         t0 = time.perf_counter()
         fused = fuse_per_frame(prob, params.graph)
         ms = (time.perf_counter() - t0) / K * 1e3
-        pcm_traj = {cid: traj[cid] for cid in ids}
+        pcm_traj = {cid: match.coarse[cid] for cid in ids}
         out[f"pcm_c{C}"] = {**_joint_metrics(session, fused, prob.track_ids),
                             **_cam_metrics(session, pcm_traj), "ms_per_frame": ms}
         t0 = time.perf_counter()
-        j, _, at_cam, _, _, stats = solve(session, prob, "offline", params, offs)
+        so = solve(session, prob, "offline", params, match.time_offsets_s)
         ms = (time.perf_counter() - t0) / K * 1e3
-        out[f"offline_c{C}"] = {**_joint_metrics(session, j.joints_w, j.track_ids),
-                                **_cam_metrics(session, at_cam), "ms_per_frame": ms}
+        out[f"offline_c{C}"] = {**_joint_metrics(session, so.joints.joints_w, so.joints.track_ids),
+                                **_cam_metrics(session, so.camera_trajectories), "ms_per_frame": ms}
         if online:
             sub = dataclasses.replace(session, cameras=session.cameras[:C])
             t0 = time.perf_counter()
@@ -100,12 +100,12 @@ def bench_graph_session(session: Session, cameras: list[int], params: PipelinePa
                                    **_cam_metrics(session, r.camera_trajectories), "ms_per_frame": ms,
                                    "p50_ms": float(np.percentile(r.latency_ms, 50)),
                                    "p99_ms": float(np.percentile(r.latency_ms, 99))}
-        oprob = make_problem(session, o_assoc, o_traj, o_offs, oracle_params(params.graph), cameras=ids)
+        oprob = make_problem(session, oracle, oracle_params(params.graph), cameras=ids)
         t0 = time.perf_counter()
         osol = solve_offline(oprob, oracle_params(params.graph))
         ms = (time.perf_counter() - t0) / K * 1e3
-        o_cam, _ = camera_trajectories_from_states(session, oprob, ids, osol.camera_wTc, osol.camera_valid, o_offs)
-        out[f"oracle_c{C}"] = {**_joint_metrics(session, osol.joints_w, oprob.track_ids),
+        o_cam = camera_trajectories_from_states(session, ids, osol.cameras, oracle.time_offsets_s)
+        out[f"oracle_c{C}"] = {**_joint_metrics(session, osol.joints.joints_w, oprob.track_ids),
                                **_cam_metrics(session, o_cam), "ms_per_frame": ms}
     return out
 
@@ -139,28 +139,36 @@ def run_graph_benchmark(scene: str, persons: int, cameras: list[int], frames: in
 def offline_scaling(scene: str, persons: int, cameras: int, frames: int, seed: int,
                     factors=(1, 2, 4)) -> list[dict]:
     """Offline solve time and peak memory at 1x, 2x, 4x session length, each measured in
-    a fresh subprocess (peak RSS of that process)."""
+    a fresh subprocess (peak RSS of that process, ``scaling_row``)."""
     rows = []
     for f in factors:
-        code = (
-            "import json,time,resource\n"
-            "from freecap_graph.bench.graph import _simulate\n"
-            "from freecap_graph.pipeline.stages import PipelineParams, run_matching, make_problem\n"
-            "from freecap_graph.offline.solve import solve_offline\n"
-            f"s=_simulate({scene!r},{persons},{cameras},{frames * f},{seed})\n"
-            "p=PipelineParams()\n"
-            "a,t,o,_=run_matching(s,p.pcm)\n"
-            "pr=make_problem(s,a,t,o,p.graph)\n"
-            "r0=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
-            "t0=time.perf_counter(); sol=solve_offline(pr,p.graph); dt=time.perf_counter()-t0\n"
-            "print(json.dumps({'frames':%d,'offline_s':dt,'peak_rss_mb':resource.getrusage(resource.RUSAGE_SELF).ru_maxrss/1024,"
-            "'rss_before_solve_mb':r0/1024,'variables':sol.stats['variables']}))\n" % (frames * f))
+        code = ("import json\n"
+                "from freecap_graph.bench.graph import scaling_row\n"
+                f"print(json.dumps(scaling_row({scene!r}, {persons}, {cameras}, {frames * f}, "
+                f"{seed})))\n")
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         if r.returncode != 0:
             rows.append({"frames": frames * f, "error": r.stderr.strip().splitlines()[-1][:300]})
         else:
             rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
     return rows
+
+
+def scaling_row(scene: str, persons: int, cameras: int, frames: int, seed: int) -> dict:
+    """One ``offline_scaling`` measurement, in this process: PCM + problem, then the timed
+    offline solve; peak RSS of the process before and after the solve."""
+    import resource
+
+    s = _simulate(scene, persons, cameras, frames, seed)
+    p = PipelineParams()
+    pr = make_problem(s, run_matching(s, p.pcm), p.graph)
+    r0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t0 = time.perf_counter()
+    sol = solve_offline(pr, p.graph)
+    dt = time.perf_counter() - t0
+    return {"frames": frames, "offline_s": dt,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "rss_before_solve_mb": r0 / 1024, "variables": sol.stats["variables"]}
 
 
 def time_offline(scene: str, persons: int, cameras: int, frames: int, seed: int,

@@ -33,7 +33,6 @@ def run(args) -> int:
         PipelineParams,
         PipelineResult,
         make_problem,
-        run_matching,
         run_pipeline,
     )
     from freecap_graph.sim.params import load_scene_params
@@ -69,11 +68,8 @@ def run(args) -> int:
     lp = session.lidar_people
     add_row("LiDAR front-end", JointEstimates(lp.timestamps_s, lp.track_ids, lp.keypoints_w), {}, 0.0)
     t0 = time.perf_counter()
-    assoc, traj, offs, _ = run_matching(session, params.pcm)
-    prob0 = make_problem(session, assoc, traj, offs, params.graph, cameras=())
-    sol0 = solve_offline(prob0, params.graph)
-    add_row("LiDAR-only graph", JointEstimates(prob0.timestamps_s, prob0.track_ids, sol0.joints_w), {},
-            time.perf_counter() - t0)
+    sol0 = solve_offline(make_problem(session, None, params.graph), params.graph)
+    add_row("LiDAR-only graph", sol0.joints, {}, time.perf_counter() - t0)
     steps.update(1)
     for mode, oracle, name in (("offline", False, "offline (PCM + graph)"),
                                ("online", False, "online (fixed-lag, 1 s)"),

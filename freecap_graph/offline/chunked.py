@@ -14,7 +14,7 @@ are blended on SE(3) (rotation along the geodesic, translation linearly) over th
 that flag the pose valid.
 
 What differs from one full solve: each chunk estimates bone lengths from its own LiDAR
-frames (``graph.problem.bone_lengths_m``: on short chunks this dominates the difference,
+frames (``factors.problem.bone_lengths_m``: on short chunks this dominates the difference,
 and ``build_graph`` takes no session-wide lengths), runs its own outlier pass, and has no
 smoothness factor across its ends; a person gets variables in a chunk only with at least
 3 states of LiDAR span inside it, so a LiDAR gap that straddles a chunk boundary is left
@@ -162,7 +162,7 @@ def stitch(problem: GraphProblem, chunks: Sequence[Chunk],
     num = np.zeros((P, K, 24, 3))
     den = np.zeros((P, K))
     for ch, sol, w in zip(chunks, solutions, W):
-        J = sol.joints_w
+        J = sol.joints.joints_w
         ok = np.isfinite(J).all((-1, -2))
         wk = np.where(ok, w[None, ch.start:ch.stop], 0.0)
         num[:, ch.start:ch.stop] += np.where(ok[..., None, None], J, 0.0) * wk[..., None, None]
@@ -177,7 +177,7 @@ def stitch(problem: GraphProblem, chunks: Sequence[Chunk],
         best_w = np.zeros(K)
         for ch, sol, w in zip(chunks, solutions, W):
             s = slice(ch.start, ch.stop)
-            Tc, vc, wc = sol.camera_wTc[c], sol.camera_valid[c], w[s]
+            Tc, vc, wc = sol.cameras[c].wTc, sol.cameras[c].valid, w[s]
             # where no chunk is valid, keep the estimate of the chunk with most weight
             none_valid = acc_w[s] == 0
             take = none_valid & ~vc & (wc > best_w[s])
@@ -204,9 +204,9 @@ def stitch(problem: GraphProblem, chunks: Sequence[Chunk],
              "solve_s": float(sum(s.get("solve_s", 0.0) for s in per_chunk)),
              "variables": int(sum(s.get("variables", 0) for s in per_chunk)),
              "per_chunk": per_chunk}
-    return GraphSolution(problem.timestamps_s, problem.track_ids, joints,
-                         tuple(c.camera_id for c in problem.cameras), tuple(cams), tuple(valid),
-                         None, None, dropped, stats)
+    return GraphSolution.on_grid(problem.timestamps_s, problem.track_ids,
+                                 tuple(c.camera_id for c in problem.cameras), joints, cams, valid,
+                                 None, None, dropped, stats)
 
 
 def solve_chunked(problem: GraphProblem, params: GraphParams = _DEFAULT_GRAPH,

@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import gtsam
@@ -25,6 +25,7 @@ import numpy as np
 
 from freecap_graph.core.projection import MIN_DEPTH_M
 from freecap_graph.core.skeleton import NUM_JOINTS, SMPL24
+from freecap_graph.core.types import CameraTrajectory, JointEstimates
 from freecap_graph.factors import builders as F
 from freecap_graph.factors import keys
 from freecap_graph.factors.params import GraphParams
@@ -64,31 +65,40 @@ class BuiltGraph:
 
 @dataclass(frozen=True)
 class GraphSolution:
-    """Result of a solve.
+    """Result of a solve, on the problem's state grid.
 
     Attributes:
-        timestamps_s: (K,) state times.
-        track_ids: (P,) LiDAR track ids.
-        joints_w: (P, K, 24, 3) refined joints (NaN outside each person's span).
-        camera_ids: camera names, aligned with the per-camera fields.
-        camera_wTc: per camera, (K, 4, 4) poses (identity where not estimated).
-        camera_valid: per camera, (K,) bool: estimated and observable.
-        joint_cov: optional (P, K, 24, 3, 3) marginal covariances (m^2).
+        joints: refined joints, (P, K, 24, 3) (NaN outside each person's span), with the
+            (P, K, 24, 3, 3) marginal covariances (m^2) when they were asked for.
+        camera_ids: camera names, aligned with ``cameras`` and ``camera_cov``.
+        cameras: per camera, (K, 4, 4) poses (identity where not estimated) and (K,) valid
+            (estimated and observable).
         camera_cov: optional per camera (K, 6, 6) marginal covariance [rot; trans].
         dropped_associations: (camera_id, lidar_track) pairs removed by the outlier pass.
         stats: timings (s), iterations, errors, factor counts.
     """
 
-    timestamps_s: np.ndarray
-    track_ids: np.ndarray
-    joints_w: np.ndarray
+    joints: JointEstimates
     camera_ids: tuple[str, ...]
-    camera_wTc: tuple[np.ndarray, ...]
-    camera_valid: tuple[np.ndarray, ...]
-    joint_cov: np.ndarray | None = None
+    cameras: tuple[CameraTrajectory, ...]
     camera_cov: tuple[np.ndarray, ...] | None = None
     dropped_associations: tuple[tuple[str, int], ...] = ()
     stats: dict = field(default_factory=dict)
+
+    @classmethod
+    def on_grid(cls, timestamps_s: np.ndarray, track_ids: np.ndarray,
+                camera_ids: tuple[str, ...], joints_w: np.ndarray,
+                camera_wTc: Sequence[np.ndarray], camera_valid: Sequence[np.ndarray],
+                joint_cov: np.ndarray | None = None,
+                camera_cov: tuple[np.ndarray, ...] | None = None,
+                dropped_associations: tuple[tuple[str, int], ...] = (),
+                stats: dict | None = None) -> GraphSolution:
+        """From arrays on the grid ``timestamps_s`` (K,): joints_w (P, K, 24, 3), per
+        camera wTc (K, 4, 4) and valid (K,)."""
+        return cls(JointEstimates(timestamps_s, track_ids, joints_w, joint_cov), camera_ids,
+                   tuple(CameraTrajectory(timestamps_s, T, v)
+                         for T, v in zip(camera_wTc, camera_valid)),
+                   camera_cov, dropped_associations, {} if stats is None else stats)
 
 
 def _fill_gaps(x: np.ndarray, present: np.ndarray) -> np.ndarray:
@@ -486,9 +496,9 @@ def solve_offline(problem: GraphProblem, params: GraphParams = GraphParams(), *,
     stats.update(build_s=t_build, solve_s=t_solve, iterations=iters,
                  initial_error=float(built.graph.error(built.values)),
                  final_error=float(built.graph.error(result)))
-    return GraphSolution(problem.timestamps_s, problem.track_ids, joints,
-                         tuple(c.camera_id for c in problem.cameras), tuple(cams), tuple(valid),
-                         joint_cov, cam_cov, tuple(dropped), stats)
+    return GraphSolution.on_grid(problem.timestamps_s, problem.track_ids,
+                                 tuple(c.camera_id for c in problem.cameras), joints, cams, valid,
+                                 joint_cov, cam_cov, tuple(dropped), stats)
 
 
 def _marginals(problem, built, result, valid, params):

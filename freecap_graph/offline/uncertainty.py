@@ -40,7 +40,7 @@ def joint_sigmas_m(problem: GraphProblem, sol: GraphSolution, params: GraphParam
             continue
         g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
         noise = F.NoiseCache(rp.huber_k)
-        X = sol.joints_w[p]
+        X = sol.joints.joints_w[p]
         for k in k_idx:
             for j in range(24):
                 v.insert(keys.joint_key(p, j, int(k)), X[k, j])
@@ -54,13 +54,13 @@ def joint_sigmas_m(problem: GraphProblem, sol: GraphSolution, params: GraphParam
         for c, cam in enumerate(problem.cameras):
             cal = gtsam.Cal3_S2(cam.K[0, 0], cam.K[1, 1], cam.K[0, 1], cam.K[0, 2], cam.K[1, 2])
             for k in k_idx:
-                if not sol.camera_valid[c][k]:
+                if not sol.cameras[c].valid[k]:
                     continue
                 kp = cam.kp_px[p, k]
                 ok = (kp[:, 2] >= rp.min_conf) & np.isfinite(kp[:, 0])
                 if not ok.any():
                     continue
-                T = sol.camera_wTc[c][k]
+                T = sol.cameras[c].wTc[k]
                 L = cam.weights @ X[k]
                 depth = (L - T[:3, 3]) @ T[:3, 2]
                 d = np.linalg.norm(L - X[k, cam.smpl_idx], axis=-1)

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from freecap_graph.core.projection import MIN_DEPTH_M
+from freecap_graph.core.types import CameraTrajectory, JointEstimates
 from freecap_graph.factors import builders as F
 from freecap_graph.factors.params import GraphParams
 from freecap_graph.online.camera_copies import CopiesCameraSmoother
@@ -286,23 +287,22 @@ def frames_from_problem(problem) -> list[FrameInput]:
 
 @dataclass(frozen=True)
 class OnlineResult:
-    """Streamed estimates gathered into offline-shaped arrays.
+    """Streamed estimates gathered into offline-shaped arrays on the LiDAR grid.
 
     Attributes:
-        joints_w: (P, K, 24, 3) estimates at the end of the lag (NaN where none).
-        joints_newest_w: (P, K, 24, 3) newest-frame estimates (delay camera_delay_frames).
-        camera_wTc / camera_newest_wTc: per camera (K, 4, 4); camera_valid: per camera (K,).
+        joints: (P, K, 24, 3) estimates at the end of the lag (NaN where none).
+        joints_newest: (P, K, 24, 3) newest-frame estimates (delay camera_delay_frames).
+        camera_ids: camera names, aligned with ``cameras`` / ``cameras_newest``.
+        cameras / cameras_newest: per camera, (K, 4, 4) lag-end / newest poses and (K,)
+            valid (the same in both).
         latency_ms: (K,) update time per LiDAR frame.
     """
 
-    timestamps_s: np.ndarray
-    track_ids: np.ndarray
-    joints_w: np.ndarray
-    joints_newest_w: np.ndarray
+    joints: JointEstimates
+    joints_newest: JointEstimates
     camera_ids: tuple[str, ...]
-    camera_wTc: tuple[np.ndarray, ...]
-    camera_newest_wTc: tuple[np.ndarray, ...]
-    camera_valid: tuple[np.ndarray, ...]
+    cameras: tuple[CameraTrajectory, ...]
+    cameras_newest: tuple[CameraTrajectory, ...]
     latency_ms: np.ndarray
     stats: dict = field(default_factory=dict)
 
@@ -367,9 +367,13 @@ class OutputCollector:
 
     def result(self, timestamps_s: np.ndarray, track_ids: np.ndarray,
                camera_ids: tuple[str, ...], latency_ms: np.ndarray, stats: dict) -> OnlineResult:
-        return OnlineResult(timestamps_s, track_ids, self.lag, self.new, tuple(camera_ids),
-                            tuple(self.cam_lag), tuple(self.cam_new), tuple(self.cam_valid),
-                            latency_ms, stats)
+        def trajs(poses: list[np.ndarray]) -> tuple[CameraTrajectory, ...]:
+            return tuple(CameraTrajectory(timestamps_s, T, v)
+                         for T, v in zip(poses, self.cam_valid))
+
+        return OnlineResult(JointEstimates(timestamps_s, track_ids, self.lag),
+                            JointEstimates(timestamps_s, track_ids, self.new), tuple(camera_ids),
+                            trajs(self.cam_lag), trajs(self.cam_new), latency_ms, stats)
 
 
 def run_online(frames: list[FrameInput], timestamps_s: np.ndarray, track_ids: np.ndarray,

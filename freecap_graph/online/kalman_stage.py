@@ -96,7 +96,7 @@ class KalmanPersonStage:
         return newest, lagged
 
     def _bone_lengths(self, lidar: dict[int, LidarObs]) -> dict[int, np.ndarray]:
-        """Running bias-corrected bone lengths (see graph.problem.bone_lengths_m)."""
+        """Running bias-corrected bone lengths (see factors.problem.bone_lengths_m)."""
         a = np.array([b[0] for b in _BONES])
         c = np.array([b[1] for b in _BONES])
         out = {}

@@ -24,6 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from freecap_graph.io.atomic import atomic_savez, atomic_write_text
 from freecap_graph.io.jsonio import to_jsonable
+from freecap_graph.pipeline.stages import PipelineResult
 
 RESULT_MANIFEST = "result.json"
 RESULT_FORMAT = "freecap-result"
@@ -50,12 +51,9 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 0], T
 
 
-def write_result(result, session, out_dir: str | Path, report: dict | None = None,
-                 smpl_fits: dict | None = None, uncertainty: dict | None = None) -> Path:
-    if smpl_fits is None:
-        smpl_fits = getattr(result, "smpl", None)
-    if uncertainty is None:
-        uncertainty = getattr(result, "uncertainty", None)
+def write_result(result: PipelineResult, session, out_dir: str | Path,
+                 report: dict | None = None) -> Path:
+    smpl_fits, uncertainty = result.smpl, result.uncertainty
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -72,7 +70,7 @@ def write_result(result, session, out_dir: str | Path, report: dict | None = Non
         files.append(rel)
         if smpl_fits and int(tid) in smpl_fits:
             rel = f"people/track_{int(tid)}/amass.npz"
-            atomic_savez(out / rel, **smpl_fits[int(tid)])
+            atomic_savez(out / rel, **smpl_fits[int(tid)].amass_arrays())
             files.append(rel)
     for cid, traj in result.camera_trajectories.items():
         off = result.time_offsets_s.get(cid, 0.0)
@@ -142,16 +140,17 @@ def write_windows_result(stitched, results, out_dir: str | Path, name: str = "wi
     frames, per-window timings); ``result.json`` lists the files and is written last."""
     out = Path(out_dir)
     files = []
-    for tid, (a, J) in sorted(stitched.tracks.items()):
+    for tid, tr in sorted(stitched.tracks.items()):
+        a, J = tr.first_index, tr.joints_w
         rel = f"people/track_{int(tid)}/joints.npz"
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
         atomic_savez(out / rel, timestamps_s=stitched.timestamps_s[a:a + len(J)],
                      joints_w=J, valid=np.isfinite(J).all((-1, -2)))
         files.append(rel)
-    for cid, T in sorted(stitched.camera_wTc.items()):
+    for cid, traj in sorted(stitched.cameras.items()):
         rel = f"cameras/{cid}.tum"
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / rel, tum_lines(stitched.timestamps_s, T, stitched.camera_valid[cid]))
+        atomic_write_text(out / rel, tum_lines(traj.timestamps_s, traj.wTc, traj.valid))
         files.append(rel)
     totals: dict[str, float] = {}
     for r in results:

@@ -15,13 +15,15 @@ from typing import Literal
 
 import numpy as np
 
+from freecap_graph.body.solver import SmplSolverParams
 from freecap_graph.core.types import Association, CameraTrajectory, JointEstimates, Session
 from freecap_graph.factors.params import CameraPrior, GraphParams
 from freecap_graph.factors.problem import GraphProblem, build_problem
 from freecap_graph.factors.timing import interpolate_poses
 from freecap_graph.io.errors import InputError
+from freecap_graph.matching.params import PcmParams
 from freecap_graph.offline.chunked import ChunkParams, MapFn, plan_chunks, solve_chunked
-from freecap_graph.offline.solve import GraphSolution, build_people, solve_offline
+from freecap_graph.offline.solve import GraphSolution, PeopleGraph, build_people, solve_offline
 from freecap_graph.online.estimator import frames_from_problem, run_online
 from freecap_graph.online.inputs import OnlineParams
 
@@ -36,8 +38,8 @@ class PipelineParams:
 
     graph: GraphParams = field(default_factory=GraphParams)
     online: OnlineParams = field(default_factory=OnlineParams)
-    pcm: object | None = None  # matching.params.PcmParams; None = its defaults
-    smpl: object | None = None  # body.solver.SmplSolverParams; None = its defaults
+    pcm: PcmParams | None = None  # None: its defaults (configs/matching/pcm.yaml)
+    smpl: SmplSolverParams | None = None  # None: its defaults
     run_smpl: bool = True
     body_model: str = "anny24"
     uncertainty: bool = False  # offline per-joint marginal sigmas (offline/uncertainty.py; slow)
@@ -61,9 +63,8 @@ class PipelineResult:
         latency_ms: online only, (K,) update time per LiDAR frame.
         timings_s: stage -> wall time.
         graph_stats: solver statistics.
-        smpl: LiDAR track id -> AMASS-style arrays (poses (T,72), betas, trans,
-            mocap_framerate, gender, model, plus frame_index (T,) into the LiDAR grid and
-            residual_joint_mm), when the SMPL solver ran.
+        smpl: LiDAR track id -> its SMPL fit, when the SMPL solver ran.
+        uncertainty: LiDAR track id -> (K, 24) per-joint marginal sigma (m), when asked.
     """
 
     mode: str
@@ -76,12 +77,81 @@ class PipelineResult:
     latency_ms: np.ndarray | None
     timings_s: dict[str, float]
     graph_stats: dict
-    smpl: dict | None = None
-    uncertainty: dict | None = None
+    smpl: dict[int, SmplTrackFit] | None = None
+    uncertainty: dict[int, np.ndarray] | None = None
+
+
+@dataclass(frozen=True)
+class SmplTrackFit:
+    """The SMPL solver's fit of one LiDAR track over its estimated span.
+
+    Attributes:
+        theta: (T, 24, 3) axis-angle (rad); beta: (10,) shape; trans: (T, 3) m, world.
+        rate_hz: frame rate; model_name: body model; gender: ``neutral``.
+        frame_index: (T,) index of each frame into the LiDAR grid; timestamps_s: (T,).
+        residual_joint_mm: (T,) mean joint residual of the fit per frame.
+    """
+
+    theta: np.ndarray
+    beta: np.ndarray
+    trans: np.ndarray
+    rate_hz: float
+    model_name: str
+    frame_index: np.ndarray
+    timestamps_s: np.ndarray
+    residual_joint_mm: np.ndarray
+    gender: str = "neutral"
+
+    def amass_arrays(self) -> dict[str, np.ndarray]:
+        """The AMASS ``.npz`` layout (poses (T, 72), betas, trans, mocap_framerate,
+        gender, model) plus frame_index, timestamps_s and residual_joint_mm."""
+        return {"poses": self.theta.reshape(len(self.theta), 72), "betas": self.beta,
+                "trans": self.trans, "mocap_framerate": np.float64(self.rate_hz),
+                "gender": np.array(self.gender), "model": np.array(self.model_name),
+                "frame_index": self.frame_index, "timestamps_s": self.timestamps_s,
+                "residual_joint_mm": self.residual_joint_mm}
+
+
+@dataclass(frozen=True)
+class MatchOutputs:
+    """What cross-sensor matching (or the ground-truth oracle) gives the graph.
+
+    Attributes:
+        associations: camera id -> LiDAR/camera track pairs.
+        coarse: camera id -> coarse poses at the camera's own frames.
+        time_offsets_s: camera id -> clock offset added to the camera's stamps.
+    """
+
+    associations: dict[str, tuple[Association, ...]]
+    coarse: dict[str, CameraTrajectory]
+    time_offsets_s: dict[str, float]
+
+
+@dataclass(frozen=True)
+class SolveOutputs:
+    """``solve``'s result: joints at LiDAR times, camera poses, statistics.
+
+    Attributes:
+        joints: refined joints (online: at the end of the lag).
+        joints_newest: online only, the newest-frame estimates.
+        camera_trajectories: camera id -> poses at the camera's own frames.
+        camera_states: camera id -> poses on the LiDAR state grid.
+        latency_ms: online only, (K,) update time per LiDAR frame.
+        stats: solver statistics.
+        joint_sigma_m: offline with ``uncertainty``: track id -> (K, 24) marginal sigma (m).
+    """
+
+    joints: JointEstimates
+    joints_newest: JointEstimates | None
+    camera_trajectories: dict[str, CameraTrajectory]
+    camera_states: dict[str, CameraTrajectory]
+    latency_ms: np.ndarray | None
+    stats: dict
+    joint_sigma_m: dict[int, np.ndarray] | None = None
 
 
 def fit_smpl(joints: JointEstimates, rate_hz: float, params: PipelineParams,
-             progress: Callable[[int], None] | None = None) -> dict:
+             progress: Callable[[int], None] | None = None) -> dict[int, SmplTrackFit]:
     """SMPL solver per LiDAR track over its estimated span (gaps bridged by the solver).
 
     In this process: fitting the tracks in two forked children was slower (35.1 s vs
@@ -100,27 +170,24 @@ def fit_smpl(joints: JointEstimates, rate_hz: float, params: PipelineParams,
         a, b = idx[0], idx[-1] + 1
         fit = solve_smpl(joints.joints_w[p, a:b], None, model, params.smpl, regressor="auto",
                          rate_hz=rate_hz)
-        T = b - a
-        out[int(tid)] = {"poses": fit.theta.reshape(T, 72), "betas": fit.beta, "trans": fit.trans,
-                         "mocap_framerate": np.float64(rate_hz), "gender": np.array("neutral"),
-                         "model": np.array(model.name), "frame_index": np.arange(a, b),
-                         "timestamps_s": joints.timestamps_s[a:b],
-                         "residual_joint_mm": fit.residual_joint_mm}
+        out[int(tid)] = SmplTrackFit(fit.theta, fit.beta, fit.trans, float(rate_hz), model.name,
+                                     np.arange(a, b), joints.timestamps_s[a:b],
+                                     fit.residual_joint_mm)
         if progress:
             progress(1)
     return out
 
 
-def run_matching(session: Session, pcm_params=None, map_fn: MapFn = map):
-    """PCM for every camera: (associations, coarse trajectories, time offsets, results).
-    ``map_fn`` maps over the cameras (a local ``fork_map`` runs them in parallel)."""
+def run_matching(session: Session, pcm_params: PcmParams | None = None,
+                 map_fn: MapFn = map) -> MatchOutputs:
+    """PCM for every camera. ``map_fn`` maps over the cameras (a local ``fork_map`` runs
+    them in parallel)."""
     from freecap_graph.matching.pcm import run_pcm_session
 
     res = run_pcm_session(session, pcm_params, map_fn=map_fn)
-    assoc = {cid: r.associations for cid, r in res.items()}
-    traj = {cid: _nan_safe(r.trajectory) for cid, r in res.items()}
-    offs = {cid: float(r.time_offset_s) for cid, r in res.items()}
-    return assoc, traj, offs, res
+    return MatchOutputs({cid: r.associations for cid, r in res.items()},
+                        {cid: _nan_safe(r.trajectory) for cid, r in res.items()},
+                        {cid: float(r.time_offset_s) for cid, r in res.items()})
 
 
 def _nan_safe(traj: CameraTrajectory) -> CameraTrajectory:
@@ -132,7 +199,7 @@ def _nan_safe(traj: CameraTrajectory) -> CameraTrajectory:
     return CameraTrajectory(traj.timestamps_s, wTc, traj.valid & ~bad)
 
 
-def oracle_inputs(session: Session):
+def oracle_inputs(session: Session) -> MatchOutputs:
     """Ground-truth associations and camera poses: the calibrated upper bound's inputs."""
     gt = session.ground_truth
     if gt is None:
@@ -155,14 +222,17 @@ def oracle_inputs(session: Session):
         offs[cid] = float(np.mean(t_true - cam.people.timestamps_s))
         traj[cid] = CameraTrajectory(cam.people.timestamps_s.copy(), gt.camera_wTc[cid].copy(),
                                      np.ones(len(t_true), bool))
-    return assoc, traj, offs
+    return MatchOutputs(assoc, traj, offs)
 
 
-def make_problem(session: Session, assoc, traj, offs, params: GraphParams,
+def make_problem(session: Session, match: MatchOutputs | None, params: GraphParams,
                  cameras: tuple[str, ...] | None = None) -> GraphProblem:
+    """The graph problem of ``session`` with ``match``'s cameras (``None``: LiDAR only)."""
+    if match is None:
+        match, cameras = MatchOutputs({}, {}, {}), ()
     cams = tuple(c for c in session.cameras if cameras is None or c.camera_id in cameras)
-    return build_problem(session.lidar_people, cams, assoc, traj,
-                         params.reprojection.max_interp_gap_s, offs)
+    return build_problem(session.lidar_people, cams, match.associations, match.coarse,
+                         params.reprojection.max_interp_gap_s, match.time_offsets_s)
 
 
 def oracle_params(params: GraphParams) -> GraphParams:
@@ -170,21 +240,26 @@ def oracle_params(params: GraphParams) -> GraphParams:
     return dataclasses.replace(params, camera_prior=CameraPrior(sigma_rot_deg=1e-3, sigma_trans_m=1e-4))
 
 
-def camera_trajectories_from_states(session: Session, problem, camera_ids, wTc_states, valid_states,
-                  offs) -> tuple[dict, dict]:
-    """Camera poses at the camera's own frames (interpolated) and on the state grid.
-    ``problem`` only needs ``timestamps_s``."""
-    at_cam, at_states = {}, {}
-    t_grid = problem.timestamps_s
-    dt = float(np.median(np.diff(t_grid))) if len(t_grid) > 1 else 0.1
-    for c, cid in enumerate(camera_ids):
+def camera_trajectories_from_states(session: Session, camera_ids: tuple[str, ...],
+                                    states: tuple[CameraTrajectory, ...],
+                                    offs: dict[str, float]) -> dict[str, CameraTrajectory]:
+    """Camera poses on the LiDAR state grid (``states``, aligned with ``camera_ids``)
+    interpolated to each camera's own frames (camera clock; ``offs`` maps it to LiDAR's)."""
+    at_cam = {}
+    for cid, st in zip(camera_ids, states):
+        t_grid = st.timestamps_s
+        dt = float(np.median(np.diff(t_grid))) if len(t_grid) > 1 else 0.1
         cam = session.camera(cid)
         t_cam = cam.people.timestamps_s + offs.get(cid, 0.0)
-        T, v = interpolate_poses(problem.timestamps_s, wTc_states[c], valid_states[c], t_cam,
-                                 max_gap_s=0.6 * dt)
+        T, v = interpolate_poses(t_grid, st.wTc, st.valid, t_cam, max_gap_s=0.6 * dt)
         at_cam[cid] = CameraTrajectory(cam.people.timestamps_s.copy(), T, v)
-        at_states[cid] = CameraTrajectory(problem.timestamps_s.copy(), wTc_states[c], valid_states[c])
-    return at_cam, at_states
+    return at_cam
+
+
+def _on_grid(camera_ids: tuple[str, ...], states: tuple[CameraTrajectory, ...]
+             ) -> dict[str, CameraTrajectory]:
+    return {cid: CameraTrajectory(st.timestamps_s.copy(), st.wTc, st.valid)
+            for cid, st in zip(camera_ids, states)}
 
 
 def _ticking(map_fn: MapFn, progress: Callable[[int], None] | None) -> MapFn:
@@ -202,12 +277,11 @@ def _ticking(map_fn: MapFn, progress: Callable[[int], None] | None) -> MapFn:
 
 def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineParams,
           offs: dict[str, float], progress: Callable[[int], None] | None = None,
-          map_fn: MapFn = map, people=None
-          ) -> tuple[JointEstimates, JointEstimates | None, dict, dict, np.ndarray | None, dict]:
+          map_fn: MapFn = map, people: PeopleGraph | None = None) -> SolveOutputs:
     """Run the graph in ``mode`` on an assembled problem. ``map_fn`` solves the chunks of a
     long offline session (``map``: one after another in this process; an executor's
     ``map`` in parallel). ``people``: a session solved whole may come with its
-    camera-free graph part built already (``graph.offline.build_people``)."""
+    camera-free graph part built already (``offline.solve.build_people``)."""
     cids = tuple(c.camera_id for c in problem.cameras)
     if mode == "offline":
         chunks = plan_chunks(problem.timestamps_s, params.chunking) if params.chunking else ()
@@ -225,23 +299,23 @@ def solve(session: Session, problem: GraphProblem, mode: Mode, params: PipelineP
             sol: GraphSolution = solve_offline(
                 problem, params.graph, progress=(lambda it, e: progress(1)) if progress else None,
                 people=people)
-        joints = JointEstimates(problem.timestamps_s, problem.track_ids, sol.joints_w)
-        at_cam, at_states = camera_trajectories_from_states(session, problem, cids, sol.camera_wTc, sol.camera_valid, offs)
+        at_cam = camera_trajectories_from_states(session, cids, sol.cameras, offs)
         stats = dict(sol.stats)
+        sigma = None
         if params.uncertainty:
             from freecap_graph.offline.uncertainty import joint_sigmas_m
 
             t0 = time.perf_counter()
-            stats["joint_sigma_m"] = joint_sigmas_m(problem, sol, params.graph)
+            sigma = joint_sigmas_m(problem, sol, params.graph)
             stats["uncertainty_s"] = time.perf_counter() - t0
-        return joints, None, at_cam, at_states, None, stats
+        return SolveOutputs(sol.joints, None, at_cam, _on_grid(cids, sol.cameras), None, stats,
+                            sigma)
     online = dataclasses.replace(params.online, rate_hz=session.lidar_rate_hz)
     res = run_online(frames_from_problem(problem), problem.timestamps_s, problem.track_ids, cids,
                      params.graph, online, progress=progress)
-    joints = JointEstimates(problem.timestamps_s, problem.track_ids, res.joints_w)
-    newest = JointEstimates(problem.timestamps_s, problem.track_ids, res.joints_newest_w)
-    at_cam, at_states = camera_trajectories_from_states(session, problem, cids, res.camera_wTc, res.camera_valid, offs)
-    return joints, newest, at_cam, at_states, res.latency_ms, dict(res.stats)
+    at_cam = camera_trajectories_from_states(session, cids, res.cameras, offs)
+    return SolveOutputs(res.joints, res.joints_newest, at_cam, _on_grid(cids, res.cameras),
+                        res.latency_ms, dict(res.stats))
 
 
 def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParams = PipelineParams(),
@@ -257,28 +331,26 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
     if mode == "online" and not oracle:
         from freecap_graph.pipeline.streaming import run_streaming
 
-        res, finals, st = run_streaming(session, params.graph, params.online, params.pcm,
-                                        (lambda n: progress("stream", n)) if progress else None)
+        run = run_streaming(session, params.graph, params.online, params.pcm,
+                            (lambda n: progress("stream", n)) if progress else None)
         timings["stream_s"] = time.perf_counter() - t0
-        offs = {cid: float(r.time_offset_s) for cid, r in finals.items()}
-        assoc = {cid: r.associations for cid, r in finals.items()}
-        lp = session.lidar_people
-        joints = JointEstimates(lp.timestamps_s, lp.track_ids, res.joints_w)
-        newest = JointEstimates(lp.timestamps_s, lp.track_ids, res.joints_newest_w)
-        at_cam, at_states = camera_trajectories_from_states(session, lp, res.camera_ids, res.camera_wTc,
-                                          res.camera_valid, offs)
+        res, st = run.result, run.stats
+        offs = {cid: float(r.time_offset_s) for cid, r in run.matchers.items()}
+        assoc = {cid: r.associations for cid, r in run.matchers.items()}
+        at_cam = camera_trajectories_from_states(session, res.camera_ids, res.cameras, offs)
         stats = dict(res.stats, camera_join_frame=st.camera_join_frame,
                      association_changes=st.association_changes)
         smpl = None
         if params.run_smpl:
             t2 = time.perf_counter()
-            smpl = fit_smpl(joints, session.lidar_rate_hz, params)
+            smpl = fit_smpl(res.joints, session.lidar_rate_hz, params)
             timings["smpl_s"] = time.perf_counter() - t2
-        return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs,
+        return PipelineResult(mode, res.joints, res.joints_newest, at_cam,
+                              _on_grid(res.camera_ids, res.cameras), assoc, offs,
                               res.latency_ms, timings, stats, smpl)
     people = None
     if oracle:
-        assoc, traj, offs = oracle_inputs(session)
+        match = oracle_inputs(session)
         gparams = oracle_params(params.graph)
     else:
         from freecap_graph.core.forked import Forked, can_fork, fork_map
@@ -290,28 +362,26 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
         if workers > 1 and whole and can_fork():
             # PCM's cameras in forked children while this process builds the camera-free
             # part of the graph, which needs the LiDAR only (BENCHMARKS.md: offline time)
-            pending = Forked(lambda: run_matching(session, params.pcm, fork_map(workers))[:3],
+            pending = Forked(lambda: run_matching(session, params.pcm, fork_map(workers)),
                              nice=0)
             t2 = time.perf_counter()
-            people = build_people(make_problem(session, {}, {}, {}, gparams, cameras=()),
-                                  gparams)
+            people = build_people(make_problem(session, None, gparams), gparams)
             timings["people_graph_s"] = time.perf_counter() - t2
-            assoc, traj, offs = pending.result(raise_errors=True)
+            match = pending.result(raise_errors=True)
         else:
-            assoc, traj, offs, _ = run_matching(session, params.pcm, fork_map(workers))
+            match = run_matching(session, params.pcm, fork_map(workers))
     timings["matching_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    problem = make_problem(session, assoc, traj, offs, gparams)
+    problem = make_problem(session, match, gparams)
     p = dataclasses.replace(params, graph=gparams)
-    joints, newest, at_cam, at_states, lat, stats = solve(
-        session, problem, mode, p, offs, (lambda n: progress("graph", n)) if progress else None,
-        map_fn, people)
+    out = solve(session, problem, mode, p, match.time_offsets_s,
+                (lambda n: progress("graph", n)) if progress else None, map_fn, people)
     timings["graph_s"] = time.perf_counter() - t1
-    unc = stats.pop("joint_sigma_m", None)
     smpl = None
     if params.run_smpl:
         t2 = time.perf_counter()
-        smpl = fit_smpl(joints, session.lidar_rate_hz, params)
+        smpl = fit_smpl(out.joints, session.lidar_rate_hz, params)
         timings["smpl_s"] = time.perf_counter() - t2
-    return PipelineResult(mode, joints, newest, at_cam, at_states, assoc, offs, lat, timings,
-                          stats, smpl, unc)
+    return PipelineResult(mode, out.joints, out.joints_newest, out.camera_trajectories,
+                          out.camera_states, match.associations, match.time_offsets_s,
+                          out.latency_ms, timings, out.stats, smpl, out.joint_sigma_m)

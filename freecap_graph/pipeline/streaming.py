@@ -25,6 +25,7 @@ import multiprocessing as mp
 import time
 import traceback
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -36,12 +37,34 @@ from freecap_graph.factors.timing import interpolate_keypoints
 from freecap_graph.online.estimator import OnlineEstimator, OnlineResult, OutputCollector
 from freecap_graph.online.inputs import CameraObs, FrameInput, LidarObs, OnlineParams
 
+if TYPE_CHECKING:
+    from freecap_graph.matching.streaming import StreamSummary
+
 
 @dataclass
 class StreamStats:
+    """Counts gathered while streaming: camera frames that arrived late, the LiDAR frame
+    at which each camera joined, and each camera's association changes."""
+
     late_camera_frames: int = 0
     camera_join_frame: dict = field(default_factory=dict)
     association_changes: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class StreamingRun:
+    """``run_streaming``'s result.
+
+    Attributes:
+        result: the online estimates, as arrays on the LiDAR grid.
+        matchers: camera id -> where its streaming matcher stands at the end of the stream
+            (associations in force, online clock offset).
+        stats: stream statistics.
+    """
+
+    result: OnlineResult
+    matchers: dict[str, StreamSummary]
+    stats: StreamStats
 
 
 def _lidar_slice(lp: LidarPeople, k: int) -> LidarPeople:
@@ -283,10 +306,9 @@ class _FeedPool:
 
 def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                   online: OnlineParams = OnlineParams(), pcm_params=None, progress=None
-                  ) -> tuple[OnlineResult, dict, StreamStats]:
-    """Stream ``session``. Returns the online result (arrays on the LiDAR grid), each
-    camera's matcher state at the end (``StreamSummary``: associations in force, online
-    clock offset), and stream statistics.
+                  ) -> StreamingRun:
+    """Stream ``session``: the online estimates, each camera's matcher at the end, and
+    stream statistics.
 
     Latency per LiDAR frame k-1 (estimated once frame k is in): in a live replay
     (``replay_speed`` > 0), from the arrival of frame k to its estimate, waiting included;
@@ -352,4 +374,4 @@ def run_streaming(session: Session, graph: GraphParams = GraphParams(),
                      {"wall_s": time.perf_counter() - t_wall,
                       "late_camera_frames": stats.late_camera_frames,
                       "matcher_processes": len(pool.groups)})
-    return res, {c: finals[c] for c in cids if c in finals}, stats
+    return StreamingRun(res, {c: finals[c] for c in cids if c in finals}, stats)

@@ -7,7 +7,7 @@ their track ids global). ``solve_window`` runs the offline pipeline (PCM, graph)
 window; any order-preserving ``map`` runs it over the windows (``map``, an executor's, or
 ``distributed.cluster.client_map``); ``stitch_windows`` joins the results: each LiDAR
 track's joints and each camera's poses on the LiDAR state grid, crossfaded over the
-overlaps as ``graph.chunked`` does (the outer quarter of each overlap dropped, a linear
+overlaps as ``offline.chunked`` does (the outer quarter of each overlap dropped, a linear
 ramp over its middle half). Memory per window is bounded by the window length; the
 stitched result holds each track over its own span only.
 
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from freecap_graph.core.types import Session
+from freecap_graph.core.types import CameraTrajectory, JointEstimates, Session
 from freecap_graph.offline.chunked import Chunk, blend_poses, chunk_weights
 
 
@@ -34,25 +34,26 @@ class WindowResult:
 
     Attributes:
         name: the window session's name.
-        timestamps_s: (K,) its LiDAR times.
-        track_ids: (P,) its LiDAR tracks.
-        joints_w: (P, K, 24, 3) refined joints (NaN where not estimated).
-        camera_ids: cameras.
-        camera_wTc: per camera (K, 4, 4) poses on the grid; camera_valid: per camera (K,).
+        joints: refined joints on its LiDAR grid (NaN where not estimated).
+        cameras: camera id -> poses on the same grid.
         errors: sums over owned frames: ``ps_m``, ``pst_m`` (summed per-frame errors),
             ``frames`` (scored person-frames), ``gt_frames``; empty without ground truth.
         timings_s: stage -> wall time.
     """
 
     name: str
-    timestamps_s: np.ndarray
-    track_ids: np.ndarray
-    joints_w: np.ndarray
-    camera_ids: tuple[str, ...]
-    camera_wTc: tuple[np.ndarray, ...]
-    camera_valid: tuple[np.ndarray, ...]
+    joints: JointEstimates
+    cameras: dict[str, CameraTrajectory]
     errors: dict
     timings_s: dict
+
+
+@dataclass(frozen=True, eq=False)
+class TrackSpan:
+    """One track of a stitched session: joints_w (n, 24, 3) from state ``first_index``."""
+
+    first_index: int
+    joints_w: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,16 +62,15 @@ class StitchedResult:
 
     Attributes:
         timestamps_s: (K,) the session's LiDAR grid.
-        tracks: track id -> (first state index, joints (n, 24, 3)) over the track's span.
-        camera_wTc / camera_valid: camera id -> (K, 4, 4) / (K,) on the grid.
+        tracks: track id -> its joints over the track's span.
+        cameras: camera id -> poses on the grid.
         mpjpe_ps_mm / mpjpe_pst_mm: over every window's owned frames (NaN without truth).
         coverage: scored / ground-truth person-frames.
     """
 
     timestamps_s: np.ndarray
-    tracks: dict
-    camera_wTc: dict
-    camera_valid: dict
+    tracks: dict[int, TrackSpan]
+    cameras: dict[str, CameraTrajectory]
     mpjpe_ps_mm: float
     mpjpe_pst_mm: float
     coverage: float
@@ -99,11 +99,7 @@ def solve_window(session: Session, params=None, own_s: tuple[float, float] | Non
         t = J.timestamps_s
         own = np.ones(len(t), bool) if own_s is None else (t >= own_s[0] - 1e-9) & (t < own_s[1] - 1e-9)
         errors = _owned_errors(J.joints_w, J.track_ids, gt, own)
-    cids = tuple(res.camera_states)
-    return WindowResult(session.name, J.timestamps_s, J.track_ids, J.joints_w, cids,
-                        tuple(res.camera_states[c].wTc for c in cids),
-                        tuple(res.camera_states[c].valid for c in cids), errors,
-                        dict(res.timings_s))
+    return WindowResult(session.name, J, dict(res.camera_states), errors, dict(res.timings_s))
 
 
 def _owned_errors(joints, track_ids, gt, own: np.ndarray) -> dict:
@@ -146,18 +142,18 @@ def window_jobs(windows: Iterable[Session]) -> Iterable[tuple[Session, tuple[flo
 def stitch_windows(results: Sequence[WindowResult], rate_hz: float) -> StitchedResult:
     """Join window solutions (in time order) on the session's LiDAR grid (module docs)."""
     if not results:
-        return StitchedResult(np.zeros(0), {}, {}, {}, float("nan"), float("nan"), 0.0)
-    t0 = float(results[0].timestamps_s[0])
-    starts = [round((float(r.timestamps_s[0]) - t0) * rate_hz) for r in results]
-    stops = [s + len(r.timestamps_s) for s, r in zip(starts, results)]
+        return StitchedResult(np.zeros(0), {}, {}, float("nan"), float("nan"), 0.0)
+    t0 = float(results[0].joints.timestamps_s[0])
+    starts = [round((float(r.joints.timestamps_s[0]) - t0) * rate_hz) for r in results]
+    stops = [s + len(r.joints.timestamps_s) for s, r in zip(starts, results)]
     K = max(stops)
     times = t0 + np.arange(K) / rate_hz
     W = chunk_weights([Chunk(a, b) for a, b in zip(starts, stops)], K)
     # spans of every track
     span: dict[int, list[int]] = {}
     for r, a in zip(results, starts):
-        ok = np.isfinite(r.joints_w).all((-1, -2))
-        for p, tid in enumerate(r.track_ids):
+        ok = np.isfinite(r.joints.joints_w).all((-1, -2))
+        for p, tid in enumerate(r.joints.track_ids):
             f = np.flatnonzero(ok[p])
             if len(f):
                 lo, hi = a + int(f[0]), a + int(f[-1]) + 1
@@ -168,17 +164,18 @@ def stitch_windows(results: Sequence[WindowResult], rate_hz: float) -> StitchedR
     cams_T: dict[str, np.ndarray] = {}
     cams_w: dict[str, np.ndarray] = {}
     for i, (r, a) in enumerate(zip(results, starts)):
-        w = W[i, a:a + len(r.timestamps_s)]
-        ok = np.isfinite(r.joints_w).all((-1, -2))
-        for p, tid in enumerate(r.track_ids):
+        w = W[i, a:a + len(r.joints.timestamps_s)]
+        ok = np.isfinite(r.joints.joints_w).all((-1, -2))
+        for p, tid in enumerate(r.joints.track_ids):
             if int(tid) not in span:
                 continue
             s0 = span[int(tid)][0]
             f = np.flatnonzero(ok[p] & (w > 0))
             if len(f):
-                num[int(tid)][a + f - s0] += r.joints_w[p, f] * w[f, None, None]
+                num[int(tid)][a + f - s0] += r.joints.joints_w[p, f] * w[f, None, None]
                 den[int(tid)][a + f - s0] += w[f]
-        for cid, T, v in zip(r.camera_ids, r.camera_wTc, r.camera_valid):
+        for cid, traj in r.cameras.items():
+            T, v = traj.wTc, traj.valid
             if cid not in cams_T:
                 cams_T[cid] = np.tile(np.eye(4), (K, 1, 1))
                 cams_w[cid] = np.zeros(K)
@@ -195,15 +192,15 @@ def stitch_windows(results: Sequence[WindowResult], rate_hz: float) -> StitchedR
     tracks = {}
     for t, (a, b) in span.items():
         with np.errstate(invalid="ignore", divide="ignore"):
-            tracks[t] = (a, np.where(den[t][:, None, None] > 0, num[t] / den[t][:, None, None],
-                                     np.nan))
+            tracks[t] = TrackSpan(a, np.where(den[t][:, None, None] > 0,
+                                              num[t] / den[t][:, None, None], np.nan))
     e = [r.errors for r in results if r.errors]
     n = sum(x["frames"] for x in e)
     n_gt = sum(x["gt_frames"] for x in e)
     ps = 1e3 * sum(x["ps_m"] for x in e) / n if n else float("nan")
     pst = 1e3 * sum(x["pst_m"] for x in e) / n if n else float("nan")
-    return StitchedResult(times, tracks, cams_T, {c: w > 0 for c, w in cams_w.items()}, ps,
-                          pst, n / n_gt if n_gt else 0.0)
+    cams = {c: CameraTrajectory(times, T, cams_w[c] > 0) for c, T in cams_T.items()}
+    return StitchedResult(times, tracks, cams, ps, pst, n / n_gt if n_gt else 0.0)
 
 
 def run_windows(windows: Iterable[Session], params=None,

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
+from freecap_graph.bench.common import parse_seeds
 from freecap_graph.bench.pcm import SCENARIOS, _one_to_one, scenario_overrides
-from freecap_graph.cli.cmd_bench import _jsonable, parse_seeds
 from freecap_graph.cli.main import main
 from freecap_graph.io.errors import InputError
 
@@ -22,11 +21,7 @@ def test_parse_seeds():
             parse_seeds(bad)
 
 
-def test_jsonable_and_one_to_one():
-    out = _jsonable({"a": np.float64(np.nan), "b": np.int64(3), "c": np.arange(2),
-                     "d": (np.bool_(True), 1.5), 4: float("inf")})
-    assert out == {"a": None, "b": 3, "c": [0, 1], "d": [True, 1.5], "4": None}
-    json.dumps(out, allow_nan=False)
+def test_one_to_one():
     assert _one_to_one([(2, 5), (1, 5), (1, 6), (3, 7)]) == [(1, 5), (3, 7)]
 
 

@@ -78,15 +78,16 @@ def _random_solution(rng, K, P=2, C=2) -> GraphSolution:
         T[:, :3, 3] = rng.normal(size=(K, 3))
         cams.append(T)
         valid.append(rng.uniform(size=K) > 0.1)
-    return GraphSolution(np.arange(K) / 10.0, np.arange(P), joints, ("c0", "c1"),
-                         tuple(cams), tuple(valid))
+    return GraphSolution.on_grid(np.arange(K) / 10.0, np.arange(P), ("c0", "c1"), joints, cams,
+                                 valid)
 
 
 def _cut(sol: GraphSolution, ch: Chunk) -> GraphSolution:
     s = slice(ch.start, ch.stop)
-    return dataclasses.replace(sol, timestamps_s=sol.timestamps_s[s], joints_w=sol.joints_w[:, s],
-                               camera_wTc=tuple(T[s] for T in sol.camera_wTc),
-                               camera_valid=tuple(v[s] for v in sol.camera_valid))
+    J = sol.joints
+    return GraphSolution.on_grid(J.timestamps_s[s], J.track_ids, sol.camera_ids,
+                                 J.joints_w[:, s], [c.wTc[s] for c in sol.cameras],
+                                 [c.valid[s] for c in sol.cameras])
 
 
 def test_stitch_is_exact_when_chunks_agree():
@@ -96,11 +97,11 @@ def test_stitch_is_exact_when_chunks_agree():
     full = _random_solution(np.random.default_rng(0), problem.num_states)
     chunks = plan_chunks(problem.timestamps_s, CHUNKS)
     out = stitch(problem, chunks, [_cut(full, c) for c in chunks])
-    np.testing.assert_allclose(out.joints_w, full.joints_w, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.joints.joints_w, full.joints.joints_w, rtol=0, atol=1e-12)
     for c in range(2):
-        assert np.array_equal(out.camera_valid[c], full.camera_valid[c])
-        v = full.camera_valid[c]
-        np.testing.assert_allclose(out.camera_wTc[c][v], full.camera_wTc[c][v], atol=1e-9)
+        assert np.array_equal(out.cameras[c].valid, full.cameras[c].valid)
+        v = full.cameras[c].valid
+        np.testing.assert_allclose(out.cameras[c].wTc[v], full.cameras[c].wTc[v], atol=1e-9)
 
 
 def test_stitch_blends_poses_along_the_geodesic():
@@ -112,23 +113,25 @@ def test_stitch_blends_poses_along_the_geodesic():
     rng = np.random.default_rng(1)
     chunks = plan_chunks(problem.timestamps_s, CHUNKS)
     a = _random_solution(rng, problem.num_states)
-    a = dataclasses.replace(a, camera_valid=tuple(np.ones(60, bool) for _ in range(2)))
+    a = dataclasses.replace(a, cameras=tuple(dataclasses.replace(c, valid=np.ones(60, bool))
+                                             for c in a.cameras))
     # the second estimate: every pose turned by 0.2 rad about z and moved 1 m along x
     turn = np.eye(4)
     turn[:3, :3] = Rotation.from_rotvec([0, 0, 0.2]).as_matrix()
     turn[0, 3] = 1.0
-    b = dataclasses.replace(a, camera_wTc=tuple(T @ turn for T in a.camera_wTc))
+    b = dataclasses.replace(a, cameras=tuple(dataclasses.replace(c, wTc=c.wTc @ turn)
+                                             for c in a.cameras))
     pieces = [_cut(a if i % 2 == 0 else b, ch) for i, ch in enumerate(chunks)]
     out = stitch(problem, chunks, pieces)
     w = chunk_weights(chunks, 60)
     k = chunks[1].start + 3  # inside the first overlap, crossfaded
     wb = w[1, k]
     assert 0 < wb < 1
-    rel = np.linalg.inv(a.camera_wTc[0][k]) @ out.camera_wTc[0][k]
+    rel = np.linalg.inv(a.cameras[0].wTc[k]) @ out.cameras[0].wTc[k]
     np.testing.assert_allclose(Rotation.from_matrix(rel[:3, :3]).as_rotvec(), [0, 0, 0.2 * wb],
                                atol=1e-9)
-    t_expect = (1 - wb) * a.camera_wTc[0][k][:3, 3] + wb * b.camera_wTc[0][k][:3, 3]
-    np.testing.assert_allclose(out.camera_wTc[0][k][:3, 3], t_expect, atol=1e-9)
+    t_expect = (1 - wb) * a.cameras[0].wTc[k][:3, 3] + wb * b.cameras[0].wTc[k][:3, 3]
+    np.testing.assert_allclose(out.cameras[0].wTc[k][:3, 3], t_expect, atol=1e-9)
 
 
 @pytest.fixture(scope="module")
@@ -140,18 +143,18 @@ def tiny60():
 
     session = simulate(load_scene_params("tiny").with_overrides(frames=60), 0)
     params = load_pipeline_params(None)
-    assoc, traj, offs, _ = run_matching(session, params.pcm)
-    return session, make_problem(session, assoc, traj, offs, params.graph), params.graph
+    return session, make_problem(session, run_matching(session, params.pcm), params.graph), \
+        params.graph
 
 
 def _differences(full: GraphSolution, other: GraphSolution):
-    both = np.isfinite(full.joints_w).all((-1, -2)) & np.isfinite(other.joints_w).all((-1, -2))
-    d_mm = 1e3 * np.linalg.norm(full.joints_w - other.joints_w, axis=-1)[both]
+    both = np.isfinite(full.joints.joints_w).all((-1, -2)) & np.isfinite(other.joints.joints_w).all((-1, -2))
+    d_mm = 1e3 * np.linalg.norm(full.joints.joints_w - other.joints.joints_w, axis=-1)[both]
     cam_cm = []
     for c in range(len(full.camera_ids)):
-        v = full.camera_valid[c] & other.camera_valid[c]
+        v = full.cameras[c].valid & other.cameras[c].valid
         cam_cm.append(100 * np.median(np.linalg.norm(
-            full.camera_wTc[c][v, :3, 3] - other.camera_wTc[c][v, :3, 3], axis=-1)))
+            full.cameras[c].wTc[v, :3, 3] - other.cameras[c].wTc[v, :3, 3], axis=-1)))
     return both, d_mm, np.array(cam_cm)
 
 
@@ -159,7 +162,7 @@ def _mpjpe_mm(session, problem, sol):
     from freecap_graph.core.types import JointEstimates
     from freecap_graph.evaluation.session_eval import evaluate_joints
 
-    r = evaluate_joints(JointEstimates(problem.timestamps_s, problem.track_ids, sol.joints_w),
+    r = evaluate_joints(JointEstimates(problem.timestamps_s, problem.track_ids, sol.joints.joints_w),
                         session.ground_truth, 1.0 / session.lidar_rate_hz)
     return r.mpjpe_ps_mm, r.mpjpe_pst_mm
 
@@ -173,16 +176,16 @@ def test_chunked_matches_full_solve(tiny60, client):
     assert local.stats["chunks"] == 4
     # the executor does not change the result
     on_dask = solve_chunked(problem, gparams, CHUNKS, map_fn=client_map(client))
-    assert np.array_equal(on_dask.joints_w, local.joints_w, equal_nan=True)
+    assert np.array_equal(on_dask.joints.joints_w, local.joints.joints_w, equal_nan=True)
     for c in range(len(problem.cameras)):
-        assert np.array_equal(on_dask.camera_wTc[c], local.camera_wTc[c])
+        assert np.array_equal(on_dask.cameras[c].wTc, local.cameras[c].wTc)
     # the stitched result is close to the full solve, and as accurate
     both, d_mm, cam_cm = _differences(full, local)
-    assert both.sum() >= 0.98 * np.isfinite(full.joints_w).all((-1, -2)).sum()
+    assert both.sum() >= 0.98 * np.isfinite(full.joints.joints_w).all((-1, -2)).sum()
     assert np.median(d_mm) < 20 and np.percentile(d_mm, 95) < 50
     assert np.all(cam_cm < 10)
     for c in range(len(problem.cameras)):
-        assert (full.camera_valid[c] == local.camera_valid[c]).mean() >= 0.95
+        assert (full.cameras[c].valid == local.cameras[c].valid).mean() >= 0.95
     ps_full, pst_full = _mpjpe_mm(session, problem, full)
     ps_chunk, pst_chunk = _mpjpe_mm(session, problem, local)
     assert abs(ps_chunk - ps_full) < 5 and abs(pst_chunk - pst_full) < 5
@@ -208,4 +211,4 @@ def test_one_chunk_is_the_full_solve(tiny60):
     full = solve_offline(sub, gparams)
     one = solve_chunked(sub, gparams, ChunkParams(chunk_s=10.0, overlap_s=1.0))
     assert one.stats["chunks"] == 1
-    assert np.array_equal(one.joints_w, full.joints_w, equal_nan=True)
+    assert np.array_equal(one.joints.joints_w, full.joints.joints_w, equal_nan=True)

@@ -34,6 +34,7 @@ from freecap_graph.core.types import (
 )
 from freecap_graph.io.session import write_session
 from freecap_graph.pipeline.outputs import write_result
+from freecap_graph.pipeline.stages import PipelineResult, SmplTrackFit
 
 LIDAR_HZ = 10.0
 CAMERA_HZ = 30.0
@@ -182,14 +183,24 @@ def write_result_dir(scene: Scene, out: Path, with_amass: tuple[int, ...] = TRAC
         valid = np.ones(len(wTc), dtype=bool)
         valid[0] = False
         trajs[cid] = CameraTrajectory(scene.camera_t_s[cid], wTc, valid)
-    result = SimpleNamespace(
+    result = PipelineResult(
+        mode="offline",
         joints=JointEstimates(scene.lidar_t_s, np.asarray(TRACK_IDS, dtype=np.int64), est),
-        joints_newest=None, camera_trajectories=trajs, time_offsets_s=dict(TIME_OFFSETS_S),
-        associations={cid: [Association(3, 7, 0.1, 1.0), Association(5, 8, 0.2, 0.9)]
+        joints_newest=None, camera_trajectories=trajs, camera_states={},
+        associations={cid: (Association(3, 7, 0.1, 1.0), Association(5, 8, 0.2, 0.9))
                       for cid in CAMERA_IDS},
-        latency_ms=None, mode="offline", timings_s={"total": 0.0}, graph_stats={})
-    fits = {t: scene.amass[t] for t in with_amass}
-    return write_result(result, SimpleNamespace(name="synth"), out, smpl_fits=fits or None)
+        time_offsets_s=dict(TIME_OFFSETS_S), latency_ms=None, timings_s={"total": 0.0},
+        graph_stats={}, smpl={t: _fit(scene, t) for t in with_amass} or None)
+    return write_result(result, SimpleNamespace(name="synth"), out)
+
+
+def _fit(scene: Scene, tid: int) -> SmplTrackFit:
+    """A track's AMASS arrays as the pipeline's SMPL fit (over every LiDAR frame)."""
+    a = scene.amass[tid]
+    T = len(a["poses"])
+    return SmplTrackFit(a["poses"].reshape(T, 24, 3), a["betas"], a["trans"],
+                        float(a["mocap_framerate"]), str(a["model"]), np.arange(T),
+                        scene.lidar_t_s[:T], np.zeros(T), str(a["gender"]))
 
 
 def write_session_dir(scene: Scene, out: Path) -> Path:

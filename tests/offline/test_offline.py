@@ -14,7 +14,7 @@ from tests.factors.synthetic import make_scene, synthetic_params
 def _cam_err(sol, scene):
     out = []
     for c, T in enumerate(scene.gt_wTc):
-        out.append(np.linalg.norm(sol.camera_wTc[c][:, :3, 3] - T[:, :3, 3], axis=-1).max())
+        out.append(np.linalg.norm(sol.cameras[c].wTc[:, :3, 3] - T[:, :3, 3], axis=-1).max())
     return max(out)
 
 
@@ -28,11 +28,11 @@ def test_noise_free_recovery_to_1e5():
                                  # a direct solver: PCG stops at a relative residual (pcg_relative_tol)
                                  solver=SolverParams(linear_solver="multifrontal_cholesky"))
     sol = solve_offline(scene.problem, params)
-    assert np.nanmax(np.abs(sol.joints_w - scene.gt_joints)) < 1e-5
+    assert np.nanmax(np.abs(sol.joints.joints_w - scene.gt_joints)) < 1e-5
     assert _cam_err(sol, scene) < 1e-5
     for c, T in enumerate(scene.gt_wTc):
-        np.testing.assert_allclose(sol.camera_wTc[c][:, :3, :3], T[:, :3, :3], atol=1e-5)
-        assert sol.camera_valid[c].all()
+        np.testing.assert_allclose(sol.cameras[c].wTc[:, :3, :3], T[:, :3, :3], atol=1e-5)
+        assert sol.cameras[c].valid.all()
 
 
 def test_cameras_reduce_joint_error_under_lidar_noise():
@@ -41,9 +41,9 @@ def test_cameras_reduce_joint_error_under_lidar_noise():
     err_lidar = np.linalg.norm(scene.problem.lidar_kp - scene.gt_joints, axis=-1)
     no_cam = dataclasses.replace(scene.problem, cameras=())
     params = synthetic_params()
-    err_nocam = np.linalg.norm(solve_offline(no_cam, params).joints_w - scene.gt_joints, axis=-1)
+    err_nocam = np.linalg.norm(solve_offline(no_cam, params).joints.joints_w - scene.gt_joints, axis=-1)
     sol = solve_offline(scene.problem, params)
-    err = np.linalg.norm(sol.joints_w - scene.gt_joints, axis=-1)
+    err = np.linalg.norm(sol.joints.joints_w - scene.gt_joints, axis=-1)
     # smoothing alone helps on white noise; cameras help on top, most on the joints they see
     assert err_nocam.mean() < 0.7 * err_lidar.mean()
     assert err.mean() < 0.9 * err_nocam.mean()
@@ -59,12 +59,12 @@ def test_unobserved_camera_states_are_flagged_not_confident():
     kp[:, 8, 2:, 2] = 0.0   # and sees only 2 keypoints in one frame
     prob = dataclasses.replace(scene.problem, cameras=(dataclasses.replace(cam, kp_px=kp),))
     sol = solve_offline(prob, synthetic_params(), marginals=True)  # must not raise "Indeterminate linear system"
-    v = sol.camera_valid[0]
+    v = sol.cameras[0].valid
     assert not v[4:9].any()
     assert v[:4].all() and v[9:].all()
     rot_sd = np.degrees(np.sqrt(sol.camera_cov[0][:, 0, 0]))
     assert rot_sd[6] > 1.5 * rot_sd[1]  # marginals widen where the camera sees nobody
-    assert sol.joint_cov is not None and np.all(np.isfinite(sol.joint_cov[0, :, 0]))
+    assert sol.joints.covariances is not None and np.all(np.isfinite(sol.joints.covariances[0, :, 0]))
 
 
 def test_camera_without_any_observation_is_left_out():
@@ -75,8 +75,8 @@ def test_camera_without_any_observation_is_left_out():
     prob = dataclasses.replace(scene.problem, cameras=(scene.problem.cameras[0],
                                                        dataclasses.replace(cam, kp_px=kp)))
     sol = solve_offline(prob)
-    assert not sol.camera_valid[1].any()
-    assert sol.camera_valid[0].all()
+    assert not sol.cameras[1].valid.any()
+    assert sol.cameras[0].valid.all()
 
 
 def test_bad_association_is_dropped_by_outlier_pass():
@@ -89,7 +89,7 @@ def test_bad_association_is_dropped_by_outlier_pass():
     sol = solve_offline(prob, synthetic_params())
     assert ("cam0", 101) in sol.dropped_associations
     assert ("cam0", 100) not in sol.dropped_associations
-    err = np.linalg.norm(sol.joints_w - scene.gt_joints, axis=-1)
+    err = np.linalg.norm(sol.joints.joints_w - scene.gt_joints, axis=-1)
     assert np.nanmean(err) < 0.02
 
 

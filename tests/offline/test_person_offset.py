@@ -87,8 +87,8 @@ def test_offline_with_offsets_absorbs_a_common_lidar_error():
     errs = []
     for params in (base, dataclasses.replace(base, lidar=lid)):
         sol = solve_offline(prob, params)
-        assert np.isfinite(sol.joints_w).all()
-        rel = sol.joints_w - sol.joints_w[:, :, :1]
+        assert np.isfinite(sol.joints.joints_w).all()
+        rel = sol.joints.joints_w - sol.joints.joints_w[:, :, :1]
         gt = scene.gt_joints - scene.gt_joints[:, :, :1]
         errs.append(float(np.linalg.norm(rel - gt, axis=-1).mean()))
     assert errs[1] < 0.8 * errs[0], errs

@@ -27,14 +27,14 @@ def test_stream_ends_close_to_offline(camera_backend, person_backend, workers):
                     tuple(c.camera_id for c in pr.cameras), synthetic_params(),
                     online=OnlineParams(camera_backend=camera_backend,
                                         person_backend=person_backend, workers=workers))
-    e_off, e_lag, e_new = _err(off.joints_w, sc.gt_joints), _err(on.joints_w, sc.gt_joints), \
-        _err(on.joints_newest_w, sc.gt_joints)
+    e_off, e_lag, e_new = _err(off.joints.joints_w, sc.gt_joints), _err(on.joints.joints_w, sc.gt_joints), \
+        _err(on.joints_newest.joints_w, sc.gt_joints)
     e_lidar = _err(pr.lidar_kp, sc.gt_joints)
-    assert np.isfinite(on.joints_w).all()
+    assert np.isfinite(on.joints.joints_w).all()
     assert e_lag < 1.4 * e_off, (e_off, e_lag)  # the benchmark reports the real gap
     assert e_lag < e_new < e_lidar, (e_lag, e_new, e_lidar)
     for c in range(2):
-        t_err = np.linalg.norm(on.camera_wTc[c][:, :3, 3] - sc.gt_wTc[c][:, :3, 3], axis=-1)
+        t_err = np.linalg.norm(on.cameras[c].wTc[:, :3, 3] - sc.gt_wTc[c][:, :3, 3], axis=-1)
         assert np.median(t_err) < 0.2
 
 
@@ -84,15 +84,15 @@ def test_survives_dropout_new_person_and_association_change():
     on = run_online(edited, sc.problem.timestamps_s, sc.problem.track_ids, ("cam0", "cam1"),
                     synthetic_params(), online=OnlineParams(workers=0))
     # person 2 is estimated from its entry on, and not before
-    assert np.isnan(on.joints_w[2, :20]).all() and np.isfinite(on.joints_w[2, 21:]).all()
+    assert np.isnan(on.joints.joints_w[2, :20]).all() and np.isfinite(on.joints.joints_w[2, 21:]).all()
     # camera 1's pose is flagged invalid while it sees nobody, and valid again after
-    assert not on.camera_valid[1][17:35].any()
-    assert on.camera_valid[1][40:48].all()
+    assert not on.cameras[1].valid[17:35].any()
+    assert on.cameras[1].valid[40:48].all()
     # a wrong (swapped) association from frame 30 on, for two of the three people camera 0
     # sees: gating and the robust kernels bound the damage to the swapped people, and the
     # third person stays better than its LiDAR input
-    e = np.linalg.norm(on.joints_w - sc.gt_joints, axis=-1)
+    e = np.linalg.norm(on.joints.joints_w - sc.gt_joints, axis=-1)
     e_lidar = np.linalg.norm(sc.problem.lidar_kp - sc.gt_joints, axis=-1)
-    assert np.isfinite(on.joints_w[:, 30:]).all()
+    assert np.isfinite(on.joints.joints_w[:, 30:]).all()
     assert np.nanmean(e[:2, 30:]) < 1.5 * np.nanmean(e_lidar[:2, 30:])
     assert np.nanmean(e[2, 30:]) < np.nanmean(e_lidar[2, 30:])

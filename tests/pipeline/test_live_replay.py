@@ -21,14 +21,14 @@ def session():
 def test_live_replay_is_paced_and_counts_latency_from_arrival(session):
     speed = 4.0
     t0 = time.perf_counter()
-    live, _, _ = run_streaming(session, online=OnlineParams(replay_speed=speed))
+    live = run_streaming(session, online=OnlineParams(replay_speed=speed)).result
     wall = time.perf_counter() - t0
     t_l = session.lidar_people.timestamps_s
     # frames arrive at their stamps / speed: the replay cannot end before the last one
     assert wall >= (t_l[-1] - t_l[0]) / speed
-    fast, _, _ = run_streaming(session, online=OnlineParams(replay_speed=0.0))
+    fast = run_streaming(session, online=OnlineParams(replay_speed=0.0)).result
     # same data in the same order: the same estimates, whatever the pacing
-    assert np.allclose(live.joints_w, fast.joints_w, equal_nan=True)
+    assert np.allclose(live.joints.joints_w, fast.joints.joints_w, equal_nan=True)
     assert np.all(live.latency_ms > 0) and np.all(np.isfinite(live.latency_ms))
 
 

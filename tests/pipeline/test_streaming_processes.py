@@ -32,28 +32,28 @@ def _run(session, n, **kw):
 
 
 def test_processes_give_the_same_stream_as_one_process(session):
-    r0, f0, s0 = _run(session, 0)
-    r2, f2, s2 = _run(session, 2)
+    run0, run2 = _run(session, 0), _run(session, 2)
+    r0, f0, s0 = run0.result, run0.matchers, run0.stats
+    r2, f2, s2 = run2.result, run2.matchers, run2.stats
     assert r0.stats["matcher_processes"] == 0 and r2.stats["matcher_processes"] == 2
     assert s0.camera_join_frame and s0.camera_join_frame == s2.camera_join_frame
     assert s0.late_camera_frames == s2.late_camera_frames
     assert s0.association_changes == s2.association_changes
-    np.testing.assert_array_equal(r0.joints_w, r2.joints_w)
-    np.testing.assert_array_equal(r0.joints_newest_w, r2.joints_newest_w)
-    for a, b in zip(r0.camera_wTc, r2.camera_wTc):
-        np.testing.assert_array_equal(a, b)
-    for a, b in zip(r0.camera_valid, r2.camera_valid):
-        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(r0.joints.joints_w, r2.joints.joints_w)
+    np.testing.assert_array_equal(r0.joints_newest.joints_w, r2.joints_newest.joints_w)
+    for a, b in zip(r0.cameras, r2.cameras):
+        np.testing.assert_array_equal(a.wTc, b.wTc)
+        np.testing.assert_array_equal(a.valid, b.valid)
     assert list(f0) == list(f2) == [c.camera_id for c in session.cameras]
     assert all(f0[c].associations == f2[c].associations for c in f0)
     # at least one camera was posed, so the comparison covered the camera path
-    assert any(v.any() for v in r0.camera_valid)
+    assert any(c.valid.any() for c in r0.cameras)
     assert np.all(r2.latency_ms > 0)
 
 
 def test_more_processes_than_cameras_uses_one_per_camera(session):
     one = dataclasses.replace(session, cameras=session.cameras[:1])
-    r, _, _ = _run(one, 4)
+    r = _run(one, 4).result
     assert r.stats["matcher_processes"] == 1
 
 
@@ -72,8 +72,8 @@ def test_matcher_processes_must_not_be_negative():
 
 
 def _stream_in_daemon(session, q):
-    r, _, _ = S.run_streaming(session, online=OnlineParams(matcher_processes=2), pcm_params=PCM)
-    q.put((r.stats["matcher_processes"], r.joints_w))
+    r = S.run_streaming(session, online=OnlineParams(matcher_processes=2), pcm_params=PCM).result
+    q.put((r.stats["matcher_processes"], r.joints.joints_w))
 
 
 def test_a_daemonic_process_runs_the_matchers_itself(session):
@@ -87,5 +87,5 @@ def test_a_daemonic_process_runs_the_matchers_itself(session):
     n, joints = q.get(timeout=120)
     pr.join(timeout=30)
     assert n == 0
-    r0, _, _ = _run(session, 0)
-    np.testing.assert_array_equal(joints, r0.joints_w)
+    r0 = _run(session, 0).result
+    np.testing.assert_array_equal(joints, r0.joints.joints_w)

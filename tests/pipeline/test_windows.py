@@ -11,6 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
+from freecap_graph.core.types import CameraTrajectory, JointEstimates
 from freecap_graph.pipeline.windows import (
     WindowResult,
     run_windows,
@@ -24,8 +25,8 @@ def _window(t0, n, tracks, value):
     J = np.broadcast_to(value, (len(tracks), n, 24, 3)).copy()
     T = np.tile(np.eye(4), (n, 1, 1))
     T[:, 0, 3] = value
-    return WindowResult("w", t, np.array(tracks), J, ("cam0",), (T,), (np.ones(n, bool),),
-                        {}, {})
+    return WindowResult("w", JointEstimates(t, np.array(tracks), J),
+                        {"cam0": CameraTrajectory(t, T, np.ones(n, bool))}, {}, {})
 
 
 def test_stitch_is_exact_where_windows_agree_and_blends_in_overlaps():
@@ -34,13 +35,14 @@ def test_stitch_is_exact_where_windows_agree_and_blends_in_overlaps():
     st = stitch_windows([a, b], 10.0)
     assert len(st.timestamps_s) == 90
     assert set(st.tracks) == {1, 2, 3}
-    s2, J2 = st.tracks[2]
+    s2, J2 = st.tracks[2].first_index, st.tracks[2].joints_w
     assert s2 == 0 and len(J2) == 90 and np.allclose(J2, 1.0)
-    assert st.tracks[3][0] == 40 and st.tracks[1][1].shape[0] == 50
-    assert np.allclose(st.camera_wTc["cam0"][:, 0, 3], 1.0) and st.camera_valid["cam0"].all()
+    assert st.tracks[3].first_index == 40 and st.tracks[1].joints_w.shape[0] == 50
+    cam = st.cameras["cam0"]
+    assert np.allclose(cam.wTc[:, 0, 3], 1.0) and cam.valid.all()
     # disagreeing windows: each owns its edge, the overlap's middle is a ramp between them
     b2 = _window(4.0, 50, [2], 3.0)
-    _, J = stitch_windows([a, b2], 10.0).tracks[2]
+    J = stitch_windows([a, b2], 10.0).tracks[2].joints_w
     x = J[:, 0, 0]
     assert np.allclose(x[:42], 1.0) and np.allclose(x[48:], 3.0)
     assert np.all(np.diff(x[40:50]) >= 0) and 1.0 < x[45] < 3.0
@@ -77,8 +79,8 @@ def test_windowed_solve_is_close_to_the_whole_solve_and_executor_independent(sma
     with ThreadPoolExecutor(2) as ex:
         st2, _ = run_windows(simulate_windows(small_windows, 3, 6.0, 2.0), map_fn=ex.map)
     assert st2.mpjpe_ps_mm == st.mpjpe_ps_mm
-    for t, (a, J) in st.tracks.items():
-        np.testing.assert_array_equal(st2.tracks[t][1], J)
+    for t, tr in st.tracks.items():
+        np.testing.assert_array_equal(st2.tracks[t].joints_w, tr.joints_w)
     session = simulate(small_windows, 3)
     whole = run_pipeline(session, "offline", PipelineParams(run_smpl=False, chunking=None))
     rep = evaluate_joints(whole.joints, session.ground_truth, 0.1)
@@ -90,7 +92,7 @@ def test_windowed_solve_is_close_to_the_whole_solve_and_executor_independent(sma
         if ok_w.sum() < 10:
             continue
         assert int(tid) in st.tracks
-        a, J = st.tracks[int(tid)]
+        a, J = st.tracks[int(tid)].first_index, st.tracks[int(tid)].joints_w
         F = whole.joints.joints_w[i, a:a + len(J)]
         ok = np.isfinite(F).all((1, 2)) & np.isfinite(J).all((1, 2))
         d.append(np.linalg.norm(F[ok] - J[ok], axis=-1).ravel())
