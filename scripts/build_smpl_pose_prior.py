@@ -2,7 +2,7 @@
 """Build ``freecap_graph/body/assets/smpl_pose_prior.npz``: a Gaussian pose prior.
 
 The prior is one Gaussian per local SMPL-24 rotation (joints 1..23, axis-angle, radians),
-fitted to the procedural motions of ``freecap_graph.body.motion`` (every kind, seeds
+fitted to the procedural motions of ``freecap_graph.body.procedural`` (every kind, seeds
 ``0..seeds-1``, random shapes). It is frame independent (local rotations only), so it serves
 any SMPL-tree body model; ``freecap_graph.body.fit`` floors its standard deviations
 (``prior_min_sigma_deg``) because the procedural clips never move some joints (hands, feet

@@ -9,7 +9,7 @@
 Inputs are ground-truth SMPL-24 joints plus Gaussian noise of ``noise_sigma_mm`` per axis
 (independent per frame for ``noise_corr = 0``, else AR(1) with that coefficient per frame).
 
-- ``procedural``: one clip per (kind, seed) of ``freecap_graph.body.motion`` with a random
+- ``procedural``: one clip per (kind, seed) of ``freecap_graph.body.procedural`` with a random
   shape ``beta ~ N(0, I)`` (clipped to +-2.5), heading and position 3-15 m from the LiDAR.
   Seeds default to 1000-1002. The regressor was trained on seeds 0-11 (validated on
   500-501), the pose prior fitted on seeds 0-11 and the fit's sigmas chosen on seed 3, so

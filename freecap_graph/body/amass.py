@@ -19,13 +19,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from freecap_graph.body.motion import (
-    NUM_BETAS,
-    NUM_JOINTS,
-    Z_UP_TO_Y_UP,
-    Motion,
-    default_body_model,
-)
+from freecap_graph.body.motion import NUM_BETAS, Z_UP_TO_Y_UP, Motion, default_body_model
+from freecap_graph.core.skeleton import NUM_JOINTS
 from freecap_graph.io.atomic import atomic_savez
 from freecap_graph.io.errors import InputError
 

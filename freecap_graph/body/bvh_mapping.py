@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from freecap_graph.body.motion import NUM_JOINTS, SMPL_INDEX, SMPL_PARENTS
+from freecap_graph.body.motion import SMPL_INDEX, SMPL_PARENTS
+from freecap_graph.core.skeleton import NUM_JOINTS
 from freecap_graph.io.bvh import BvhMotion
 from freecap_graph.io.errors import InputError
 

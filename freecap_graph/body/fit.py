@@ -52,16 +52,11 @@ from freecap_graph.body.fit_surface import (
     prepare_points,
     skin_vertices,
 )
-from freecap_graph.body.fit_types import (
-    NUM_BETAS,
-    NUM_JOINTS,
-    FitInputError,
-    FitParams,
-    FitResult,
-)
+from freecap_graph.body.fit_types import NUM_BETAS, FitInputError, FitParams, FitResult
 from freecap_graph.body.pose_prior import PosePrior, load_pose_prior
 from freecap_graph.body.so3 import bmv, right_jacobian_inv, so3_log
 from freecap_graph.core.rotations import axis_angle_to_matrix, skew
+from freecap_graph.core.skeleton import NUM_JOINTS
 
 if TYPE_CHECKING:
     from freecap_graph.body.model import BodyModel

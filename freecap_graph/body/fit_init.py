@@ -8,29 +8,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from freecap_graph.body.fit_kinematics import kinematics
-from freecap_graph.body.fit_types import NUM_BETAS, NUM_JOINTS
+from freecap_graph.body.fit_types import NUM_BETAS
 from freecap_graph.body.so3 import so3_log
-from freecap_graph.core.rotations import skew
+from freecap_graph.core.rotations import min_rotation
+from freecap_graph.core.skeleton import NUM_JOINTS
 
 if TYPE_CHECKING:
     from freecap_graph.body.model import BodyModel
-
-
-def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) smallest rotation taking unit a onto unit b."""
-    v = np.cross(a, b)
-    c = np.sum(a * b, axis=-1)
-    K = skew(v)
-    denom = np.where(c > -1 + 1e-9, 1.0 + c, 1.0)
-    out = np.eye(3) + K + (K @ K) / denom[..., None, None]
-    flip = c <= -1 + 1e-9
-    if np.any(flip):
-        af = a[flip]
-        e = np.eye(3)[np.argmin(np.abs(af), axis=-1)]
-        ax = np.cross(af, e)
-        ax /= np.linalg.norm(ax, axis=-1, keepdims=True)
-        out[flip] = 2 * ax[..., :, None] * ax[..., None, :] - np.eye(3)
-    return out
 
 
 def _kabsch(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -83,7 +67,7 @@ def init_from_joints(model: BodyModel, joints: np.ndarray, beta: np.ndarray | No
         obs_u = obs / np.where(n > 1e-9, n, 1.0)
         if len(ch) == 1:
             a = np.einsum("fij,j->fi", Gp, rest_u[0])
-            G[:, j] = _min_rotation(a, obs_u[:, 0]) @ Gp
+            G[:, j] = min_rotation(a, obs_u[:, 0]) @ Gp
         else:
             G[:, j] = _kabsch(rest_u, obs_u, np.ones((F, len(ch))))
     R = G.copy()

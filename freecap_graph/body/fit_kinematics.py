@@ -7,7 +7,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from freecap_graph.body.fit_types import NUM_BETAS, NUM_JOINTS
+from freecap_graph.body.fit_types import NUM_BETAS
+from freecap_graph.core.skeleton import NUM_JOINTS
 
 if TYPE_CHECKING:
     from freecap_graph.body.model import BodyModel

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-NUM_JOINTS = 24
 NUM_BETAS = 10
 
 

@@ -23,12 +23,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from freecap_graph.core.skeleton import SMPL24
+from freecap_graph.core.skeleton import NUM_JOINTS, SMPL24
 
 if TYPE_CHECKING:
     from freecap_graph.body.model import BodyModel
 
-NUM_JOINTS = SMPL24.num_joints
 NUM_BETAS = 10
 
 SMPL_INDEX = {n: i for i, n in enumerate(SMPL24.joint_names)}

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from freecap_graph.body.fit_types import NUM_JOINTS, FitInputError
+from freecap_graph.body.fit_types import FitInputError
+from freecap_graph.core.skeleton import NUM_JOINTS
 
 POSE_PRIOR_PATH = Path(__file__).resolve().parent / "assets" / "smpl_pose_prior.npz"
 """The shipped prior, built by ``scripts/build_smpl_pose_prior.py``."""

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from freecap_graph.body.motion import NUM_BETAS, NUM_JOINTS, Motion, default_body_model
+from freecap_graph.body.motion import NUM_BETAS, Motion, default_body_model
 from freecap_graph.body.procedural_tracks import (
     GRAVITY_MPS2,
     RUN_DUTY,
@@ -28,6 +28,7 @@ from freecap_graph.body.procedural_tracks import (
     tracks_to_local,
 )
 from freecap_graph.body.soles import Soles, posed_soles, sole_points
+from freecap_graph.core.skeleton import NUM_JOINTS
 
 if TYPE_CHECKING:
     from freecap_graph.body.model import BodyModel

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from freecap_graph.body.motion import NUM_JOINTS, SMPL_INDEX
+from freecap_graph.body.motion import SMPL_INDEX
+from freecap_graph.core.skeleton import NUM_JOINTS
 
 GRAVITY_MPS2 = 9.81
 

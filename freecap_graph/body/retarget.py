@@ -27,7 +27,6 @@ from freecap_graph.body.bvh_mapping import (
 )
 from freecap_graph.body.motion import (
     NUM_BETAS,
-    NUM_JOINTS,
     SMPL_INDEX,
     SMPL_PARENTS,
     Z_UP_TO_Y_UP,
@@ -35,7 +34,8 @@ from freecap_graph.body.motion import (
     default_body_model,
 )
 from freecap_graph.body.soles import posed_soles, sole_points
-from freecap_graph.core.rotations import skew
+from freecap_graph.core.rotations import min_rotation
+from freecap_graph.core.skeleton import NUM_JOINTS
 from freecap_graph.io.bvh import read_bvh
 from freecap_graph.io.errors import InputError
 
@@ -82,24 +82,6 @@ class RetargetResult:
     bone_angle_error_deg: float
 
 
-def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) smallest rotations taking unit vectors ``a`` onto unit vectors ``b``."""
-    a, b = np.broadcast_arrays(a, b)
-    v = np.cross(a, b)
-    c = np.sum(a * b, axis=-1)
-    k = skew(v)
-    denom = np.where(c > -1 + 1e-9, 1.0 + c, 1.0)
-    out = np.eye(3) + k + (k @ k) / denom[..., None, None]
-    flip = c <= -1 + 1e-9
-    if np.any(flip):  # antiparallel: half turn about any axis perpendicular to a
-        af = a[flip]
-        e = np.eye(3)[np.argmin(np.abs(af), axis=-1)]
-        ax = np.cross(af, e)
-        ax /= np.linalg.norm(ax, axis=-1, keepdims=True)
-        out[flip] = 2 * ax[..., :, None] * ax[..., None, :] - np.eye(3)
-    return out
-
-
 def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotations R minimising ``sum_k |R a_k - b_k|^2``; a, b: (..., K, 3)."""
     h = np.einsum("...ki,...kj->...ij", a, b)
@@ -115,7 +97,7 @@ def _align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation taking unit direction sets ``a`` onto ``b`` (..., K, 3): the smallest
     rotation for K = 1 (twist left unchanged), the least-squares rotation for K >= 2."""
     if a.shape[-2] == 1:
-        return _min_rotation(a[..., 0, :], b[..., 0, :])
+        return min_rotation(a[..., 0, :], b[..., 0, :])
     return _kabsch(a, b)
 
 
@@ -233,7 +215,7 @@ def _retarget_rotations(src: np.ndarray, smpl_rest: np.ndarray, bvh_rest: np.nda
             w_k = _unit(np.stack(w, axis=1))
         if len(u) == 1:  # continue the parent's rest alignment: twist stays consistent
             parent_align = rest_align[p] if p >= 0 else np.eye(3)
-            rest_align[j] = _min_rotation(parent_align @ u_k[0], w0_k[0]) @ parent_align
+            rest_align[j] = min_rotation(parent_align @ u_k[0], w0_k[0]) @ parent_align
         elif u:
             rest_align[j] = _kabsch(u_k, w0_k)
         if u:

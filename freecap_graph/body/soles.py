@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from freecap_graph.body.motion import NUM_JOINTS, SMPL_INDEX
+from freecap_graph.body.motion import SMPL_INDEX
+from freecap_graph.core.skeleton import NUM_JOINTS
 
 if TYPE_CHECKING:
     from freecap_graph.body.model import BodyModel

@@ -93,3 +93,21 @@ def geodesic_angle(R1: np.ndarray, R2: np.ndarray) -> np.ndarray:
     Rrel = np.swapaxes(np.asarray(R1, dtype=np.float64), -1, -2) @ np.asarray(R2, dtype=np.float64)
     c = (np.trace(Rrel, axis1=-2, axis2=-1) - 1.0) / 2.0
     return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) smallest rotations taking unit vectors ``a`` onto unit vectors ``b``."""
+    a, b = np.broadcast_arrays(a, b)
+    v = np.cross(a, b)
+    c = np.sum(a * b, axis=-1)
+    k = skew(v)
+    denom = np.where(c > -1 + 1e-9, 1.0 + c, 1.0)
+    out = np.eye(3) + k + (k @ k) / denom[..., None, None]
+    flip = c <= -1 + 1e-9
+    if np.any(flip):  # antiparallel: half turn about any axis perpendicular to a
+        af = a[flip]
+        e = np.eye(3)[np.argmin(np.abs(af), axis=-1)]
+        ax = np.cross(af, e)
+        ax /= np.linalg.norm(ax, axis=-1, keepdims=True)
+        out[flip] = 2 * ax[..., :, None] * ax[..., None, :] - np.eye(3)
+    return out

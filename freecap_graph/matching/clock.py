@@ -3,7 +3,7 @@
 A camera stamps its frames with its own clock; the simulator (like real rigs) offsets it by
 up to a few tenths of a second from the LiDAR's. A walker moves 0.3 m in 0.2 s, close to
 PCM's reprojection threshold, so PCM estimates the offset ``offset_s`` (added to camera
-stamps to get LiDAR time, the convention of ``graph.problem``) before matching.
+stamps to get LiDAR time, the convention of ``factors.problem``) before matching.
 
 Body poses change over time (a gait cycle is about a second), so the similarity of a LiDAR
 and a camera body-pose sequence peaks when they are aligned in time. The Hungarian on the

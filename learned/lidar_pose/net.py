@@ -31,9 +31,9 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from freecap_graph.core.skeleton import NUM_JOINTS
 from learned.smpl_solver.net import matrix_to_rot6d, rot6d_to_matrix
 
-NUM_JOINTS = 24
 NUM_BODY = 23
 NUM_FRAME_FEATURES = 3   # range / 10 m, centroid z, log1p(points) / 6
 NUM_MOTION_FEATURES = 5  # displacement (3, view frame), sin/cos azimuth change

@@ -1,6 +1,6 @@
 """Training data for the SMPL regressor: procedural motions placed in a LiDAR world.
 
-Each clip is a ``freecap_graph.body.motion.procedural_motion`` (every kind, training seeds
+Each clip is a ``freecap_graph.body.procedural.procedural_motion`` (every kind, training seeds
 only: the benchmark uses seeds >= 1000) with a random shape ``beta ~ N(0, I)`` clipped to
 +-2.5 and a random speed, turned from the model's y-up frame into the z-up world with a
 random heading and a small random tilt (sensor not level, sigma 2 deg), and placed 3-15 m

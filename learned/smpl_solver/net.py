@@ -22,7 +22,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-NUM_JOINTS = 24
+from freecap_graph.core.skeleton import NUM_JOINTS
+
 NUM_BETAS = 10
 NUM_FEATURES = NUM_JOINTS * 3 + 3 + 3 + 1
 # SMPL-24 indices used for the heading: left/right hip and shoulder.
