@@ -24,17 +24,7 @@ from freecap_graph.evaluation.metrics import (
     v_err_ps_m,
     v_err_pst_m,
 )
-
-
-def _rz(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-
-
-def _rx(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
-
+from tests.evaluation.rot import rx, rz
 
 # --- position errors --------------------------------------------------------------------
 
@@ -97,7 +87,7 @@ def test_pa_mpjpe_hand_case():
     pred = np.array([[1.0, 0, 1], [-1, 0, 1], [0, 1, -1], [0, -1, -1]])
     assert pa_mpjpe_m(pred[None], gt[None]) == pytest.approx(np.sqrt(0.5))
     # invariant to a similarity transform of the prediction
-    moved = 3.0 * pred @ (_rz(40) @ _rx(-70)).T + (1.0, -2.0, 5.0)
+    moved = 3.0 * pred @ (rz(40) @ rx(-70)).T + (1.0, -2.0, 5.0)
     assert pa_mpjpe_m(moved[None], gt[None]) == pytest.approx(np.sqrt(0.5))
     assert mpjpe_m(pred[None], gt[None]) == pytest.approx(1.0)
 
@@ -105,7 +95,7 @@ def test_pa_mpjpe_hand_case():
 def test_pa_mpjpe_exact_similarity_is_zero_per_frame():
     rng = np.random.default_rng(1)
     gt = rng.normal(size=(3, 24, 3))
-    pred = np.stack([s * g @ _rz(a).T + t for g, s, a, t in
+    pred = np.stack([s * g @ rz(a).T + t for g, s, a, t in
                      zip(gt, (0.5, 1.0, 2.0), (10, 100, -150), rng.normal(size=(3, 3)))])
     assert pa_mpjpe_m(pred, gt) == pytest.approx(0.0, abs=1e-12)
     np.testing.assert_allclose(procrustes_align(pred, gt), gt, atol=1e-12)
@@ -127,11 +117,11 @@ def test_pa_mpjpe_missing_data():
 # --- angles -----------------------------------------------------------------------------
 
 def test_axis_angle_to_matrix():
-    np.testing.assert_allclose(axis_angle_to_matrix(np.array([0, 0, np.pi / 2])), _rz(90),
+    np.testing.assert_allclose(axis_angle_to_matrix(np.array([0, 0, np.pi / 2])), rz(90),
                                atol=1e-15)
     np.testing.assert_allclose(axis_angle_to_matrix(np.zeros(3)), np.eye(3))
     np.testing.assert_allclose(axis_angle_to_matrix(np.array([1e-10, 0, 0])),
-                               _rx(np.rad2deg(1e-10)), atol=1e-18)
+                               rx(np.rad2deg(1e-10)), atol=1e-18)
 
 
 def test_global_rotations_compose_down_the_chain():
@@ -139,7 +129,7 @@ def test_global_rotations_compose_down_the_chain():
     theta[:, 2] = np.deg2rad(30)
     G = global_rotations(theta, [-1, 0, 1])
     for j, deg in enumerate((30, 60, 90)):
-        np.testing.assert_allclose(G[j], _rz(deg), atol=1e-12)
+        np.testing.assert_allclose(G[j], rz(deg), atol=1e-12)
 
 
 def test_ang_err_chain():

@@ -12,16 +12,7 @@ from freecap_graph.evaluation.trajectory import (
     rpe,
     umeyama_alignment,
 )
-
-
-def _rz(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-
-
-def _rx(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+from tests.evaluation.rot import rx, rz
 
 
 def _pose(R: np.ndarray, t) -> np.ndarray:
@@ -39,7 +30,7 @@ def _straight_line(n: int = 6, step_m: float = 1.0) -> np.ndarray:
 
 def test_umeyama_hand_case():
     src = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
-    dst = src @ _rz(90).T + (1.0, 2.0, 3.0)      # (1,0,0) -> (1,3,3), (0,1,0) -> (0,2,3)
+    dst = src @ rz(90).T + (1.0, 2.0, 3.0)      # (1,0,0) -> (1,3,3), (0,1,0) -> (0,2,3)
     np.testing.assert_allclose(dst[1], [1, 3, 3], atol=1e-15)
     T = umeyama_alignment(src, dst)
     np.testing.assert_allclose(T.R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
@@ -51,7 +42,7 @@ def test_umeyama_hand_case():
 def test_umeyama_recovers_similarity():
     rng = np.random.default_rng(0)
     src = rng.normal(size=(50, 3))
-    R = _rz(-130) @ _rx(35)
+    R = rz(-130) @ rx(35)
     dst = 2.5 * src @ R.T + (-4.0, 0.5, 9.0)
     T = umeyama_alignment(src, dst, with_scale=True)
     np.testing.assert_allclose(T.R, R, atol=1e-12)
@@ -66,7 +57,7 @@ def test_umeyama_recovers_similarity():
 
 def test_umeyama_planar_points_keep_a_proper_rotation():
     src = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 2, 0], [0, -2, 0]])
-    dst = src @ _rx(180).T
+    dst = src @ rx(180).T
     T = umeyama_alignment(src, dst)
     assert np.linalg.det(T.R) == pytest.approx(1.0)
     np.testing.assert_allclose(T.apply(src), dst, atol=1e-12)
@@ -98,7 +89,7 @@ def test_ate_none_translation_and_rotation_offsets():
         pytest.approx((5.0, 5.0, 5.0, 5.0))
     assert r.rot_rmse_deg == pytest.approx(0.0, abs=1e-12)
     est = gt.copy()
-    est[2, :3, :3] = _rz(90)       # one camera turned 90 deg in place
+    est[2, :3, :3] = rz(90)       # one camera turned 90 deg in place
     r = ate(est, gt)
     np.testing.assert_allclose(r.rot_errors_deg, [0, 0, 90, 0, 0, 0], atol=1e-12)
     assert r.rot_median_deg == pytest.approx(0.0, abs=1e-12)
@@ -108,12 +99,12 @@ def test_ate_none_translation_and_rotation_offsets():
 
 def _curvy(n: int = 8) -> np.ndarray:
     rng = np.random.default_rng(5)
-    return np.stack([_pose(_rz(20 * i) @ _rx(7 * i), rng.normal(size=3) * 3) for i in range(n)])
+    return np.stack([_pose(rz(20 * i) @ rx(7 * i), rng.normal(size=3) * 3) for i in range(n)])
 
 
 def test_ate_rigid_and_sim3_alignment():
     gt = _curvy()
-    S = SimTransform(_rz(65) @ _rx(-20), np.array([10.0, -3.0, 2.0]), 1.0)
+    S = SimTransform(rz(65) @ rx(-20), np.array([10.0, -3.0, 2.0]), 1.0)
     est = S.apply_to_poses(gt)
     assert ate(est, gt).trans_rmse_m > 1.0
     r = ate(est, gt, align="rigid")
@@ -161,7 +152,7 @@ def test_rpe_scale_drift_and_yaw_drift():
     np.testing.assert_allclose(r2.trans_errors_m, 0.2, atol=1e-12)
     assert r2.trans_errors_m.shape == (3,)
     # yaw: est turns 5 deg more per frame, in place
-    est = np.stack([_pose(_rz(5 * i), (0, 0, 0)) for i in range(5)])
+    est = np.stack([_pose(rz(5 * i), (0, 0, 0)) for i in range(5)])
     gt = np.stack([_pose(np.eye(3), (0, 0, 0))] * 5)
     r = rpe(est, gt)
     np.testing.assert_allclose(r.rot_errors_deg, 5.0, atol=1e-12)
@@ -170,7 +161,7 @@ def test_rpe_scale_drift_and_yaw_drift():
 
 def test_rpe_is_invariant_to_world_frame_and_handles_nan():
     gt = _curvy()
-    est = SimTransform(_rz(33), np.array([1.0, 2.0, 3.0])).apply_to_poses(gt)
+    est = SimTransform(rz(33), np.array([1.0, 2.0, 3.0])).apply_to_poses(gt)
     r = rpe(est, gt)
     assert r.trans_rmse_m == pytest.approx(0.0, abs=1e-10)
     assert r.rot_rmse_deg == pytest.approx(0.0, abs=1e-6)
@@ -185,7 +176,7 @@ def test_rpe_is_invariant_to_world_frame_and_handles_nan():
 
 
 def test_rotation_angle_deg_range():
-    np.testing.assert_allclose(rotation_angle_deg(np.stack([np.eye(3), _rz(90), _rx(-45)])),
+    np.testing.assert_allclose(rotation_angle_deg(np.stack([np.eye(3), rz(90), rx(-45)])),
                                [0, 90, 45], atol=1e-12)
-    assert rotation_angle_deg(_rx(180.0 - 1e-6)) == pytest.approx(180.0 - 1e-6, abs=1e-9)
-    assert rotation_angle_deg(_rx(1e-7)) == pytest.approx(1e-7, rel=1e-6)
+    assert rotation_angle_deg(rx(180.0 - 1e-6)) == pytest.approx(180.0 - 1e-6, abs=1e-9)
+    assert rotation_angle_deg(rx(1e-7)) == pytest.approx(1e-7, rel=1e-6)
