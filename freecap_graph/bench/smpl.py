@@ -306,6 +306,21 @@ def evaluate_case(case: Case, model, params: SmplSolverParams, regressor: Any, p
             pool.add("sucd_mm", 1000 * M.sucd_m(pts, pv[f], model.faces), 1)
 
 
+def _summaries_with_and_without_points(cases: Sequence[Case], model,
+                                       params: SmplSolverParams, regressor: Any,
+                                       sucd_stride: int,
+                                       progress: Callable[[str], None] | None,
+                                       ) -> tuple[dict, dict]:
+    """Each case solved with its points and with joints only: the two pools' summaries."""
+    with_pts, no_pts = _Pool(), _Pool()
+    for case in cases:
+        evaluate_case(case, model, params, regressor, with_pts, True, sucd_stride)
+        evaluate_case(case, model, params, regressor, no_pts, False, sucd_stride)
+        if progress:
+            progress(case.name)
+    return with_pts.summary(), no_pts.summary()
+
+
 def run_smpl_benchmark(kinds: Sequence[str] | None = None, seeds: Sequence[int] = (1000, 1001, 1002),
                        duration_s: float = 8.0, rate_hz: float = 10.0,
                        noise_sigma_mm: float = 30.0, noise_corr: float = 0.0,
@@ -357,28 +372,16 @@ def run_smpl_benchmark(kinds: Sequence[str] | None = None, seeds: Sequence[int] 
             logger.warning("simulator unavailable (%s): sim benchmark skipped", e)
             cases = []
         if cases:
-            with_pts, no_pts = _Pool(), _Pool()
-            for case in cases:
-                evaluate_case(case, model, params, reg, with_pts, True, sucd_stride)
-                evaluate_case(case, model, params, reg, no_pts, False, sucd_stride)
-                if progress:
-                    progress(case.name)
-            result["sim"] = with_pts.summary()
-            result["sim_joints_only"] = no_pts.summary()
+            result["sim"], result["sim_joints_only"] = _summaries_with_and_without_points(
+                cases, model, params, reg, sucd_stride, progress)
             settings.update(sim_seeds=list(sim_seeds), sim_persons=sim_persons,
                             sim_frames=sim_frames)
     result["graph"] = result["graph_joints_only"] = None
     if graph:
         cases = graph_cases(model, sim_seeds, sim_persons, sim_frames, graph_cameras)
-        with_pts, no_pts = _Pool(), _Pool()
-        for case in cases:
-            evaluate_case(case, model, params, reg, with_pts, True, sucd_stride)
-            evaluate_case(case, model, params, reg, no_pts, False, sucd_stride)
-            if progress:
-                progress(case.name)
         if cases:
-            result["graph"] = with_pts.summary()
-            result["graph_joints_only"] = no_pts.summary()
+            result["graph"], result["graph_joints_only"] = _summaries_with_and_without_points(
+                cases, model, params, reg, sucd_stride, progress)
         settings.update(graph_cameras=graph_cameras, sim_seeds=list(sim_seeds),
                         sim_persons=sim_persons, sim_frames=sim_frames)
     result["init"] = settings["init"]
