@@ -53,9 +53,10 @@ def run(args) -> int:
         row = {}
         for align in ("none", "rigid"):
             try:
-                a = ate(est[:n], gt.camera_wTc[cid][:n], align=align)
-                row[align] = {"trans_rmse_cm": a.trans_rmse_m * 100, "trans_median_cm": a.trans_median_m * 100,
-                              "rot_median_deg": a.rot_median_deg}
+                errs = ate(est[:n], gt.camera_wTc[cid][:n], align=align).errors
+                row[align] = {"trans_rmse_cm": errs.trans_rmse_m * 100,
+                              "trans_median_cm": errs.trans_median_m * 100,
+                              "rot_median_deg": errs.rot_median_deg}
             except ValueError as e:
                 row[align] = {"error": str(e)}
         metrics["camera_ate"][cid] = row

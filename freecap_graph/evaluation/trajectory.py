@@ -162,31 +162,54 @@ def _median(x: np.ndarray) -> float:
 
 
 @dataclass(frozen=True, eq=False)
-class AteResult:
-    """Absolute trajectory error.
+class PoseErrors:
+    """Position and rotation errors of compared poses (frames or frame pairs), with statistics.
 
     Attributes:
-        trans_rmse_m, trans_mean_m, trans_median_m, trans_max_m: statistics of the
-            per-frame position error ``|t_est' - t_gt|`` after alignment, metres.
-        rot_rmse_deg, rot_mean_deg, rot_median_deg: statistics of the per-frame rotation
-            error ``angle(R_gt^T R_est')``, degrees.
-        trans_errors_m: (N,) per-frame position error; NaN on excluded frames (ground
+        trans_rmse_m, trans_mean_m, trans_median_m: statistics of the valid entries of
+            ``trans_errors_m``, metres.
+        rot_rmse_deg, rot_mean_deg, rot_median_deg: statistics of the valid entries of
+            ``rot_errors_deg``, degrees.
+        trans_errors_m: (M,) position error per entry; NaN on excluded entries (ground
             truth not finite) and where the estimate is not finite.
-        rot_errors_deg: (N,) per-frame rotation error, NaN likewise.
-        valid: (N,) bool, frames with finite ground truth (the frames evaluated).
-        alignment: the transform applied to the estimate (identity for ``"none"``).
+        rot_errors_deg: (M,) rotation error per entry, NaN likewise.
+        valid: (M,) bool, entries with finite ground truth (the entries evaluated).
     """
 
     trans_rmse_m: float
     trans_mean_m: float
     trans_median_m: float
-    trans_max_m: float
     rot_rmse_deg: float
     rot_mean_deg: float
     rot_median_deg: float
     trans_errors_m: np.ndarray
     rot_errors_deg: np.ndarray
     valid: np.ndarray
+
+
+def _pose_errors(trans: np.ndarray, rot: np.ndarray, valid: np.ndarray) -> PoseErrors:
+    tv, rv = trans[valid], rot[valid]
+    return PoseErrors(
+        trans_rmse_m=_rmse(tv), trans_mean_m=float(np.mean(tv)) if tv.size else float("nan"),
+        trans_median_m=_median(tv), rot_rmse_deg=_rmse(rv),
+        rot_mean_deg=float(np.mean(rv)) if rv.size else float("nan"),
+        rot_median_deg=_median(rv), trans_errors_m=trans, rot_errors_deg=rot, valid=valid)
+
+
+@dataclass(frozen=True, eq=False)
+class AteResult:
+    """Absolute trajectory error.
+
+    Attributes:
+        errors: per frame (N entries), the position error ``|t_est' - t_gt|`` after
+            alignment and the rotation error ``angle(R_gt^T R_est')``; ``valid`` marks the
+            frames with finite ground truth.
+        trans_max_m: the largest valid position error, metres.
+        alignment: the transform applied to the estimate (identity for ``"none"``).
+    """
+
+    errors: PoseErrors
+    trans_max_m: float
     alignment: SimTransform
 
 
@@ -219,13 +242,9 @@ def ate(est_wTc: np.ndarray, gt_wTc: np.ndarray, align: Align = "none") -> AteRe
     trans[valid] = np.linalg.norm(est_a[valid, :3, 3] - gt[valid, :3, 3], axis=-1)
     rot[valid] = rotation_angle_deg(
         np.swapaxes(gt[valid, :3, :3], -1, -2) @ est_a[valid, :3, :3])
-    tv, rv = trans[valid], rot[valid]
-    return AteResult(
-        trans_rmse_m=_rmse(tv), trans_mean_m=float(np.mean(tv)) if tv.size else float("nan"),
-        trans_median_m=_median(tv), trans_max_m=float(np.max(tv)) if tv.size else float("nan"),
-        rot_rmse_deg=_rmse(rv), rot_mean_deg=float(np.mean(rv)) if rv.size else float("nan"),
-        rot_median_deg=_median(rv), trans_errors_m=trans, rot_errors_deg=rot, valid=valid,
-        alignment=T)
+    tv = trans[valid]
+    return AteResult(errors=_pose_errors(trans, rot, valid),
+                     trans_max_m=float(np.max(tv)) if tv.size else float("nan"), alignment=T)
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,25 +253,13 @@ class RpeResult:
 
     Attributes:
         delta: the frame gap.
-        trans_rmse_m, trans_mean_m, trans_median_m: statistics of ``|t(E_i)|``, metres,
-            with ``E_i = (gt_i^-1 gt_{i+delta})^-1 (est_i^-1 est_{i+delta})``.
-        rot_rmse_deg, rot_mean_deg, rot_median_deg: statistics of ``angle(R(E_i))``.
-        trans_errors_m, rot_errors_deg: (N - delta,) per pair, NaN where a pair is
-            excluded (ground truth not finite at i or i + delta) or the estimate is not
-            finite.
-        valid: (N - delta,) bool, pairs with finite ground truth at both ends.
+        errors: per pair (N - delta entries), ``|t(E_i)|`` and ``angle(R(E_i))`` with
+            ``E_i = (gt_i^-1 gt_{i+delta})^-1 (est_i^-1 est_{i+delta})``; ``valid`` marks the
+            pairs with finite ground truth at both ends.
     """
 
     delta: int
-    trans_rmse_m: float
-    trans_mean_m: float
-    trans_median_m: float
-    rot_rmse_deg: float
-    rot_mean_deg: float
-    rot_median_deg: float
-    trans_errors_m: np.ndarray
-    rot_errors_deg: np.ndarray
-    valid: np.ndarray
+    errors: PoseErrors
 
 
 def _inv(T: np.ndarray) -> np.ndarray:
@@ -290,10 +297,4 @@ def rpe(est_wTc: np.ndarray, gt_wTc: np.ndarray, delta: int = 1) -> RpeResult:
     rot = np.full(n - delta, np.nan)
     trans[valid] = np.linalg.norm(E[valid, :3, 3], axis=-1)
     rot[valid] = rotation_angle_deg(E[valid, :3, :3])
-    tv, rv = trans[valid], rot[valid]
-    return RpeResult(
-        delta=int(delta), trans_rmse_m=_rmse(tv),
-        trans_mean_m=float(np.mean(tv)) if tv.size else float("nan"),
-        trans_median_m=_median(tv), rot_rmse_deg=_rmse(rv),
-        rot_mean_deg=float(np.mean(rv)) if rv.size else float("nan"),
-        rot_median_deg=_median(rv), trans_errors_m=trans, rot_errors_deg=rot, valid=valid)
+    return RpeResult(delta=int(delta), errors=_pose_errors(trans, rot, valid))

@@ -84,17 +84,18 @@ def test_ate_none_translation_and_rotation_offsets():
     est = gt.copy()
     est[:, :3, 3] += (3.0, 4.0, 0.0)
     r = ate(est, gt)
-    np.testing.assert_allclose(r.trans_errors_m, 5.0)
-    assert (r.trans_rmse_m, r.trans_median_m, r.trans_mean_m, r.trans_max_m) == \
+    np.testing.assert_allclose(r.errors.trans_errors_m, 5.0)
+    e = r.errors
+    assert (e.trans_rmse_m, e.trans_median_m, e.trans_mean_m, r.trans_max_m) == \
         pytest.approx((5.0, 5.0, 5.0, 5.0))
-    assert r.rot_rmse_deg == pytest.approx(0.0, abs=1e-12)
+    assert r.errors.rot_rmse_deg == pytest.approx(0.0, abs=1e-12)
     est = gt.copy()
     est[2, :3, :3] = rz(90)       # one camera turned 90 deg in place
     r = ate(est, gt)
-    np.testing.assert_allclose(r.rot_errors_deg, [0, 0, 90, 0, 0, 0], atol=1e-12)
-    assert r.rot_median_deg == pytest.approx(0.0, abs=1e-12)
-    assert r.rot_rmse_deg == pytest.approx(np.sqrt(90.0**2 / 6))
-    assert r.trans_rmse_m == pytest.approx(0.0)
+    np.testing.assert_allclose(r.errors.rot_errors_deg, [0, 0, 90, 0, 0, 0], atol=1e-12)
+    assert r.errors.rot_median_deg == pytest.approx(0.0, abs=1e-12)
+    assert r.errors.rot_rmse_deg == pytest.approx(np.sqrt(90.0**2 / 6))
+    assert r.errors.trans_rmse_m == pytest.approx(0.0)
 
 
 def _curvy(n: int = 8) -> np.ndarray:
@@ -106,17 +107,17 @@ def test_ate_rigid_and_sim3_alignment():
     gt = _curvy()
     S = SimTransform(rz(65) @ rx(-20), np.array([10.0, -3.0, 2.0]), 1.0)
     est = S.apply_to_poses(gt)
-    assert ate(est, gt).trans_rmse_m > 1.0
+    assert ate(est, gt).errors.trans_rmse_m > 1.0
     r = ate(est, gt, align="rigid")
-    assert r.trans_rmse_m == pytest.approx(0.0, abs=1e-10)
-    assert r.rot_rmse_deg == pytest.approx(0.0, abs=1e-6)
+    assert r.errors.trans_rmse_m == pytest.approx(0.0, abs=1e-10)
+    assert r.errors.rot_rmse_deg == pytest.approx(0.0, abs=1e-6)
     # est = S(gt) so the fitted alignment is S^-1
     np.testing.assert_allclose(r.alignment.R, S.R.T, atol=1e-10)
 
     est_scaled = SimTransform(S.R, S.t, 0.4).apply_to_poses(gt)
-    assert ate(est_scaled, gt, align="rigid").trans_rmse_m > 0.5
+    assert ate(est_scaled, gt, align="rigid").errors.trans_rmse_m > 0.5
     r = ate(est_scaled, gt, align="sim3")
-    assert r.trans_rmse_m == pytest.approx(0.0, abs=1e-10)
+    assert r.errors.trans_rmse_m == pytest.approx(0.0, abs=1e-10)
     assert r.alignment.scale == pytest.approx(1 / 0.4)
 
 
@@ -128,12 +129,12 @@ def test_ate_missing_frames():
     est[1] = 1e6                    # wild, but gt frame 1 is fine: it counts
     gt[1] = np.nan                  # ... now it does not
     r = ate(est, gt)
-    np.testing.assert_array_equal(r.valid, [True, False, True, True, False, True])
-    assert r.trans_rmse_m == pytest.approx(1.0)
-    assert np.isnan(r.trans_errors_m[1]) and np.isnan(r.trans_errors_m[4])
+    np.testing.assert_array_equal(r.errors.valid, [True, False, True, True, False, True])
+    assert r.errors.trans_rmse_m == pytest.approx(1.0)
+    assert np.isnan(r.errors.trans_errors_m[1]) and np.isnan(r.errors.trans_errors_m[4])
     est[2] = np.nan                 # missing estimate at a valid gt frame: not forgiven
     r = ate(est, gt)
-    assert np.isnan(r.trans_rmse_m) and np.isnan(r.rot_median_deg)
+    assert np.isnan(r.errors.trans_rmse_m) and np.isnan(r.errors.rot_median_deg)
     with pytest.raises(ValueError, match="align"):
         ate(gt, gt, align="se3")
     with pytest.raises(ValueError, match="matching"):
@@ -146,29 +147,29 @@ def test_rpe_scale_drift_and_yaw_drift():
     gt = _straight_line(5, 1.0)
     est = _straight_line(5, 1.1)
     r = rpe(est, gt)
-    np.testing.assert_allclose(r.trans_errors_m, 0.1, atol=1e-12)
-    assert r.trans_rmse_m == pytest.approx(0.1)
+    np.testing.assert_allclose(r.errors.trans_errors_m, 0.1, atol=1e-12)
+    assert r.errors.trans_rmse_m == pytest.approx(0.1)
     r2 = rpe(est, gt, delta=2)
-    np.testing.assert_allclose(r2.trans_errors_m, 0.2, atol=1e-12)
-    assert r2.trans_errors_m.shape == (3,)
+    np.testing.assert_allclose(r2.errors.trans_errors_m, 0.2, atol=1e-12)
+    assert r2.errors.trans_errors_m.shape == (3,)
     # yaw: est turns 5 deg more per frame, in place
     est = np.stack([_pose(rz(5 * i), (0, 0, 0)) for i in range(5)])
     gt = np.stack([_pose(np.eye(3), (0, 0, 0))] * 5)
     r = rpe(est, gt)
-    np.testing.assert_allclose(r.rot_errors_deg, 5.0, atol=1e-12)
-    assert rpe(est, gt, delta=3).rot_median_deg == pytest.approx(15.0)
+    np.testing.assert_allclose(r.errors.rot_errors_deg, 5.0, atol=1e-12)
+    assert rpe(est, gt, delta=3).errors.rot_median_deg == pytest.approx(15.0)
 
 
 def test_rpe_is_invariant_to_world_frame_and_handles_nan():
     gt = _curvy()
     est = SimTransform(rz(33), np.array([1.0, 2.0, 3.0])).apply_to_poses(gt)
     r = rpe(est, gt)
-    assert r.trans_rmse_m == pytest.approx(0.0, abs=1e-10)
-    assert r.rot_rmse_deg == pytest.approx(0.0, abs=1e-6)
+    assert r.errors.trans_rmse_m == pytest.approx(0.0, abs=1e-10)
+    assert r.errors.rot_rmse_deg == pytest.approx(0.0, abs=1e-6)
     gt[3] = np.nan
     r = rpe(est, gt)
-    np.testing.assert_array_equal(r.valid, [True, True, False, False, True, True, True])
-    assert r.trans_rmse_m == pytest.approx(0.0, abs=1e-10)
+    np.testing.assert_array_equal(r.errors.valid, [True, True, False, False, True, True, True])
+    assert r.errors.trans_rmse_m == pytest.approx(0.0, abs=1e-10)
     with pytest.raises(ValueError, match="delta"):
         rpe(est, gt, delta=8)
     with pytest.raises(ValueError, match="delta"):
