@@ -26,9 +26,8 @@ from freecap_graph.matching.posing import FramePoses, frame_poses
 PoseKey = tuple[int, tuple[Pair, ...], bool]
 
 
-@dataclass(frozen=True, eq=False)
-class PoseRecord:
-    """The pose of one frame from the n pairs of its key present there.
+class FramePose(NamedTuple):
+    """The pose of one frame from the n pairs present there, as the streaming matcher reads it.
 
     Attributes:
         status: pose status (0 ok, see :data:`~freecap_graph.matching.posing.STATUS_CODES`).
@@ -36,7 +35,6 @@ class PoseRecord:
         rms_px: RMS reprojection error of the used keypoints, pixels.
         mean_err_m: mean error of the used pairs, metres at depth.
         pair_err_m: (n,) each pair's error (NaN where not usable), used or not.
-        pair_used: (n,) bool. pair_flipped: (n,) bool (mirrored keypoints fit better).
     """
 
     status: int
@@ -45,24 +43,20 @@ class PoseRecord:
     rms_px: float
     mean_err_m: float
     pair_err_m: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class PoseRecord:
+    """The pose of one frame from the n pairs of its key present there, with the PnP's flags.
+
+    Attributes:
+        pose: the frame's pose and errors.
+        pair_used: (n,) bool. pair_flipped: (n,) bool (mirrored keypoints fit better).
+    """
+
+    pose: FramePose
     pair_used: np.ndarray
     pair_flipped: np.ndarray
-
-    def frame_pose(self) -> FramePose:
-        return FramePose(self.status, self.R_cw, self.t_cw, self.rms_px, self.mean_err_m,
-                         self.pair_err_m)
-
-
-class FramePose(NamedTuple):
-    """A frame's pose as the streaming matcher reads it (the fields of a
-    :class:`PoseRecord` without the PnP's internal flags)."""
-
-    status: int
-    R_cw: np.ndarray
-    t_cw: np.ndarray
-    rms_px: float
-    mean_err_m: float
-    pair_err_m: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,11 +179,11 @@ class PoseCache:
             missing_a = np.asarray(missing, np.int64)
             self.compute(store, pairs_t, missing_a, present[:, missing_a - f0], keys, refine)
         for f, key in keys.items():
-            rec = self.records[key]
+            pose = self.records[key].pose
             j = f - f0
-            status[j], R[j], t[j], rms[j], mean_err[j] = (rec.status, rec.R_cw, rec.t_cw,
-                                                          rec.rms_px, rec.mean_err_m)
-            err[present[:, j], j] = rec.pair_err_m
+            status[j], R[j], t[j], rms[j], mean_err[j] = (pose.status, pose.R_cw, pose.t_cw,
+                                                          pose.rms_px, pose.mean_err_m)
+            err[present[:, j], j] = pose.pair_err_m
         return PairEval(pairs_t, status, R, t, rms, mean_err, err)
 
     def compute(self, store: FrameStore, pairs_t: tuple[Pair, ...], frames: np.ndarray,
@@ -214,7 +208,7 @@ class PoseCache:
                 for i, j in enumerate(np.flatnonzero(has).tolist()):
                     rec = self.records[base[j]]
                     sel = pres[:, j]
-                    st[i], R0[i], t0[i] = rec.status, rec.R_cw, rec.t_cw
+                    st[i], R0[i], t0[i] = rec.pose.status, rec.pose.R_cw, rec.pose.t_cw
                     use0[sel, i], flip0[sel, i] = rec.pair_used, rec.pair_flipped
                 init = FramePoses(st, R0, t0, np.zeros(len(st)), np.zeros(len(st)),
                                   np.zeros((n, len(st))), use0, flip0)
@@ -229,9 +223,9 @@ class PoseCache:
                 f = int(frames[j])
                 sel = pres[:, j]
                 self.records[keys[f]] = PoseRecord(
-                    int(fp.status[i]), fp.R_cw[i], fp.t_cw[i], float(fp.rms_px[i]),
-                    float(fp.mean_err_m[i]), fp.pair_err_m[sel, i], fp.pair_used[sel, i],
-                    fp.pair_flipped[sel, i])
+                    FramePose(int(fp.status[i]), fp.R_cw[i], fp.t_cw[i], float(fp.rms_px[i]),
+                              float(fp.mean_err_m[i]), fp.pair_err_m[sel, i]),
+                    fp.pair_used[sel, i], fp.pair_flipped[sel, i])
 
     def frame_pose(self, store: FrameStore, f: int, pairs: list[Pair]
                    ) -> tuple[tuple[Pair, ...], FramePose] | None:
@@ -247,4 +241,4 @@ class PoseCache:
         if key not in self.records:
             self.compute(store, sub, np.array([f], np.int64), np.ones((len(sub), 1), bool),
                          {f: key}, refine)
-        return sub, self.records[key].frame_pose()
+        return sub, self.records[key].pose

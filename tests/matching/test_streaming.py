@@ -267,9 +267,9 @@ def test_background_recheck_hands_its_poses_to_the_matcher_cache(where):
     core.poses.compute(core.frames, pairs, np.array([f]), np.ones((len(pairs), 1), bool),
                        {f: key}, refine)
     again = core.poses.records[key]
-    assert again.status == rec.status
-    np.testing.assert_allclose(again.R_cw, rec.R_cw, atol=1e-9)
-    np.testing.assert_allclose(again.t_cw, rec.t_cw, atol=1e-9)
+    assert again.pose.status == rec.pose.status
+    np.testing.assert_allclose(again.pose.R_cw, rec.pose.R_cw, atol=1e-9)
+    np.testing.assert_allclose(again.pose.t_cw, rec.pose.t_cw, atol=1e-9)
 
 
 def test_pose_cache_marks_and_merge():
