@@ -183,8 +183,8 @@ def resolve_contested(pairs: list[Pair], votes: np.ndarray, cop: np.ndarray, S: 
         for q in alts:                          # (fr: columns; + first_frame: frames)
             ev = evaluate(used + [(q, b)], lids, cids, pl, pc, fr + first_frame,
                           refine=False)
-            e = np.minimum(ev.err_m[:, fr], cap)
-            e[:, ev.status[fr] != 0] = cap
+            e = np.minimum(ev.poses.pair_err_m[:, fr], cap)
+            e[:, ev.poses.status[fr] != 0] = cap
             n = np.isfinite(e).sum(axis=0)
             per_frame = np.where(n > 0, np.nansum(e, axis=0) / np.maximum(n, 1), cap)
             scores.append(float(per_frame.mean()))

@@ -138,7 +138,7 @@ def pair_scores(ev: PairEval, rp: RejectionParams, strict: bool = True
     conf = np.zeros(n)
     reject = np.zeros(n, bool)
     for k in range(n):
-        e = ev.err_m[k][np.isfinite(ev.err_m[k])]
+        e = ev.poses.pair_err_m[k][np.isfinite(ev.poses.pair_err_m[k])]
         if len(e) < rp.min_frames:
             reject[k] = strict
             if len(e):
@@ -153,10 +153,10 @@ def pair_scores(ev: PairEval, rp: RejectionParams, strict: bool = True
 def jitter_cm2(ev: PairEval, window_frames: int) -> float:
     """Variance of the camera centre about its running median over ``window_frames``
     (cm^2); inf if < 3 poses."""
-    ok = ev.ok
+    ok = ev.poses.ok
     if ok.sum() < 3:
         return float("inf")
-    c = -np.einsum("fji,fj->fi", ev.R_cw[ok], ev.t_cw[ok])
+    c = -np.einsum("fji,fj->fi", ev.poses.R_cw[ok], ev.poses.t_cw[ok])
     w = min(window_frames, len(c) if len(c) % 2 else len(c) - 1)
     res = c - running_median(c, w)
     return float(np.mean(np.sum(res ** 2, axis=1)) * 1e4)
@@ -171,12 +171,12 @@ def completion_costs(ev: PairEval, tracks: TrackPresence, store: FrameStore, K: 
     lids, cids, pl, pc = tracks
     P, M = len(lids), len(cids)
     out = np.full((P, M), np.nan)
-    ok = ev.ok & (ev.mean_err_m <= params.pnp.max_pose_err_m)
+    ok = ev.poses.ok & (ev.poses.mean_err_m <= params.pnp.max_pose_err_m)
     if P == 0 or M == 0 or not ok.any():
         return out
     fr = np.flatnonzero(ok)                                    # (columns of held frames)
     X, x, xf = store.dense_tracks(lids, cids, fr + store.first_frame)     # at fr
-    uv, z = project_per_frame(ev.R_cw[fr], ev.t_cw[fr], K, X)              # (P, f, J, .)
+    uv, z = project_per_frame(ev.poses.R_cw[fr], ev.poses.t_cw[fr], K, X)  # (P, f, J, .)
     fX = np.isfinite(X).all(axis=-1)
     good = fX & (z > 0)
     nz = good.sum(axis=-1)

@@ -437,15 +437,15 @@ class PcmCore:
     def build_result(self, d: Decision) -> PcmResult:
         p = self.params
         F = self.num_frames - self.first_frame
-        ev = d.eval
-        ok = ev.ok
+        poses = d.eval.poses
+        ok = poses.ok
         wTc = np.full((F, 4, 4), np.nan)
-        Rt = np.transpose(ev.R_cw[ok], (0, 2, 1))
+        Rt = np.transpose(poses.R_cw[ok], (0, 2, 1))
         wTc[ok, :3, :3] = Rt
-        wTc[ok, :3, 3] = -np.einsum("fij,fj->fi", Rt, ev.t_cw[ok])
+        wTc[ok, :3, 3] = -np.einsum("fij,fj->fi", Rt, poses.t_cw[ok])
         wTc[ok, 3] = (0.0, 0.0, 0.0, 1.0)
-        valid = ok & (ev.mean_err_m <= p.pnp.max_pose_err_m)
-        rms = np.where(ok, ev.rms_px, np.nan)
+        valid = ok & (poses.mean_err_m <= p.pnp.max_pose_err_m)
+        rms = np.where(ok, poses.rms_px, np.nan)
         assoc = self.associations(d)
         lids, cids = d.diagnostics.lidar_ids, d.diagnostics.camera_ids
         if F == 0:

@@ -20,7 +20,7 @@ import numpy as np
 
 from freecap_graph.matching.frame_store import FrameStore, Pair
 from freecap_graph.matching.params import PcmParams
-from freecap_graph.matching.posing import FramePoses, frame_poses
+from freecap_graph.matching.posing import FramePoses, PosingResult, frame_poses
 
 #: (frame index, the pairs present there (sorted), LM refinement)
 PoseKey = tuple[int, tuple[Pair, ...], bool]
@@ -64,9 +64,10 @@ class PairEval:
     """Per-frame poses for a set of pairs and each pair's per-frame error.
 
     Attributes:
-        pairs: the (sorted) pairs. status: (F,) int8 pose status (0 ok; -1 no pair present).
-        R_cw, t_cw: (F, 3, 3), (F, 3). rms_px, mean_err_m: (F,).
-        err_m: (n, F) each pair's error, metres at depth (NaN where absent / unusable).
+        pairs: the (n,) sorted pairs.
+        poses: the F frames' poses; ``status`` is -1 where no pair is present (or the
+            frame was not posed), ``pair_err_m`` (n, F) is NaN where a pair is absent or
+            unusable.
 
     F is the number of frames the core holds: entry j is frame ``first_frame + j`` of its
     :class:`~freecap_graph.matching.frame_store.FrameStore` (all frames, from 0, unless
@@ -74,16 +75,7 @@ class PairEval:
     """
 
     pairs: tuple[Pair, ...]
-    status: np.ndarray
-    R_cw: np.ndarray
-    t_cw: np.ndarray
-    rms_px: np.ndarray
-    mean_err_m: np.ndarray
-    err_m: np.ndarray
-
-    @property
-    def ok(self) -> np.ndarray:
-        return self.status == 0
+    poses: FramePoses
 
 
 class PoseCache:
@@ -161,7 +153,7 @@ class PoseCache:
         mean_err = np.full(F, np.nan)
         err = np.full((n, F), np.nan)
         if n == 0:
-            return PairEval(pairs_t, status, R, t, rms, mean_err, err)
+            return PairEval(pairs_t, FramePoses(status, R, t, rms, mean_err, err))
         r = np.searchsorted(lids, [a for a, _ in pairs_t])
         c = np.searchsorted(cids, [b for _, b in pairs_t])
         present = pl[r] & pc[c]                                             # (n, F)
@@ -184,7 +176,7 @@ class PoseCache:
             status[j], R[j], t[j], rms[j], mean_err[j] = (pose.status, pose.R_cw, pose.t_cw,
                                                           pose.rms_px, pose.mean_err_m)
             err[present[:, j], j] = pose.pair_err_m
-        return PairEval(pairs_t, status, R, t, rms, mean_err, err)
+        return PairEval(pairs_t, FramePoses(status, R, t, rms, mean_err, err))
 
     def compute(self, store: FrameStore, pairs_t: tuple[Pair, ...], frames: np.ndarray,
                 pres: np.ndarray, keys: dict[int, PoseKey], refine: bool) -> None:
@@ -210,22 +202,24 @@ class PoseCache:
                     sel = pres[:, j]
                     st[i], R0[i], t0[i] = rec.pose.status, rec.pose.R_cw, rec.pose.t_cw
                     use0[sel, i], flip0[sel, i] = rec.pair_used, rec.pair_flipped
-                init = FramePoses(st, R0, t0, np.zeros(len(st)), np.zeros(len(st)),
-                                  np.zeros((n, len(st))), use0, flip0)
+                init = PosingResult(FramePoses(st, R0, t0, np.zeros(len(st)),
+                                               np.zeros(len(st)), np.zeros((n, len(st)))),
+                                    use0, flip0)
                 groups = [(np.flatnonzero(has), init), (np.flatnonzero(~has), None)]
         params = self._params_for(refine)
         for idx, init in groups:
             if len(idx) == 0:
                 continue
-            fp = frame_poses(Xp[:, idx], xp[:, idx], xfp[:, idx], pres[:, idx], self.K, params,
-                             init=init)
+            res = frame_poses(Xp[:, idx], xp[:, idx], xfp[:, idx], pres[:, idx], self.K,
+                              params, init=init)
+            fp = res.poses
             for i, j in enumerate(idx.tolist()):
                 f = int(frames[j])
                 sel = pres[:, j]
                 self.records[keys[f]] = PoseRecord(
                     FramePose(int(fp.status[i]), fp.R_cw[i], fp.t_cw[i], float(fp.rms_px[i]),
                               float(fp.mean_err_m[i]), fp.pair_err_m[sel, i]),
-                    fp.pair_used[sel, i], fp.pair_flipped[sel, i])
+                    res.pair_used[sel, i], res.pair_flipped[sel, i])
 
     def frame_pose(self, store: FrameStore, f: int, pairs: list[Pair]
                    ) -> tuple[tuple[Pair, ...], FramePose] | None:

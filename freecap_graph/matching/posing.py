@@ -35,7 +35,7 @@ _CODE = {s: i for i, s in enumerate(STATUS_CODES)}
 
 @dataclass(frozen=True, eq=False)
 class FramePoses:
-    """Poses of F frames from n pairs.
+    """Poses of F frames from n pairs, and each pair's error under them.
 
     Attributes:
         status: (F,) int8 index into :data:`STATUS_CODES` (0 = ok).
@@ -43,7 +43,6 @@ class FramePoses:
         rms_px: (F,) RMS reprojection error of the used keypoints, pixels.
         mean_err_m: (F,) mean error of the used pairs, metres at depth.
         pair_err_m: (n, F) error of each pair (NaN where not usable), used or not.
-        pair_used: (n, F) bool. pair_flipped: (n, F) bool (mirrored keypoints fit better).
     """
 
     status: np.ndarray
@@ -52,12 +51,24 @@ class FramePoses:
     rms_px: np.ndarray
     mean_err_m: np.ndarray
     pair_err_m: np.ndarray
-    pair_used: np.ndarray
-    pair_flipped: np.ndarray
 
     @property
     def ok(self) -> np.ndarray:
         return self.status == 0
+
+
+@dataclass(frozen=True, eq=False)
+class PosingResult:
+    """What :func:`frame_poses` found for F frames from n pairs.
+
+    Attributes:
+        poses: the poses and errors.
+        pair_used: (n, F) bool. pair_flipped: (n, F) bool (mirrored keypoints fit better).
+    """
+
+    poses: FramePoses
+    pair_used: np.ndarray
+    pair_flipped: np.ndarray
 
 
 def project_per_frame(R: np.ndarray, t: np.ndarray, K: np.ndarray, X: np.ndarray
@@ -191,8 +202,8 @@ class _Batch:
 
 
 def frame_poses(Xp: np.ndarray, xp: np.ndarray, xfp: np.ndarray, present: np.ndarray,
-                K: np.ndarray, params: PcmParams, init: FramePoses | None = None
-                ) -> FramePoses:
+                K: np.ndarray, params: PcmParams, init: PosingResult | None = None
+                ) -> PosingResult:
     """Camera pose of every frame from the pairs present in it (see module docstring).
 
     Args:
@@ -205,14 +216,15 @@ def frame_poses(Xp: np.ndarray, xp: np.ndarray, xfp: np.ndarray, present: np.nda
             only step 4 is run from it, which gives exactly the full computation.
 
     Returns:
-        :class:`FramePoses`; frames without a usable pair get status ``too_few_points``.
+        :class:`PosingResult`; frames without a usable pair get status ``too_few_points``.
     """
     n, F = present.shape
     b = _Batch(Xp, xp, xfp, present, K, params)
     pp = params.pnp
     usable = b.vn | b.vf
     if init is not None:
-        status, R, t = init.status.copy(), init.R_cw.copy(), init.t_cw.copy()
+        status = init.poses.status.copy()
+        R, t = init.poses.R_cw.copy(), init.poses.t_cw.copy()
         use, flip = init.pair_used.copy(), init.pair_flipped.copy()
         ok = status == 0
         return _finish(b, params, usable, ok, status, R, t, use, flip)
@@ -263,7 +275,8 @@ def frame_poses(Xp: np.ndarray, xp: np.ndarray, xfp: np.ndarray, present: np.nda
     return _finish(b, params, usable, ok, status, R, t, use, flip)
 
 
-def _finish(b: _Batch, params: PcmParams, usable, ok, status, R, t, use, flip) -> FramePoses:
+def _finish(b: _Batch, params: PcmParams, usable, ok, status, R, t, use, flip
+            ) -> PosingResult:
     """Step 4 (LM refinement) and the final errors."""
     pp = params.pnp
     F = len(status)
@@ -292,4 +305,5 @@ def _finish(b: _Batch, params: PcmParams, usable, ok, status, R, t, use, flip) -
                          where=n_used > 0)
     rms[~ok] = np.nan
     mean_err[~ok] = np.nan
-    return FramePoses(status, R, t, rms, mean_err, err, use & ok[None], flip & usable)
+    return PosingResult(FramePoses(status, R, t, rms, mean_err, err), use & ok[None],
+                        flip & usable)

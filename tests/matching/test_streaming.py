@@ -442,9 +442,10 @@ def test_forget_before_keeps_windowed_results():
             assert d.pairs == dr.pairs and d.pairs
             assert core.associations(d) == ref.associations(dr)
             for name in ("status", "R_cw", "t_cw", "rms_px", "mean_err_m"):
-                assert np.array_equal(getattr(d.eval, name), getattr(dr.eval, name)[f0:],
-                                      equal_nan=True)
-            assert np.array_equal(d.eval.err_m, dr.eval.err_m[:, f0:], equal_nan=True)
+                assert np.array_equal(getattr(d.eval.poses, name),
+                                      getattr(dr.eval.poses, name)[f0:], equal_nan=True)
+            assert np.array_equal(d.eval.poses.pair_err_m, dr.eval.poses.pair_err_m[:, f0:],
+                                  equal_nan=True)
             assert d.diagnostics.path == dr.diagnostics.path
             assert d.diagnostics.optmatch_frames == dr.diagnostics.optmatch_frames
             assert np.array_equal(d.diagnostics.similarity, dr.diagnostics.similarity,
@@ -587,8 +588,8 @@ def test_snapshot_decides_as_the_core_did_when_it_was_taken():
     d = snap.decide(window)
     assert d.pairs == d_then.pairs and d.pairs
     assert snap.associations(d) == core.associations(d_then)
-    for name in ("status", "R_cw", "t_cw", "rms_px", "mean_err_m", "err_m"):
-        assert np.array_equal(getattr(d.eval, name), getattr(d_then.eval, name),
+    for name in ("status", "R_cw", "t_cw", "rms_px", "mean_err_m", "pair_err_m"):
+        assert np.array_equal(getattr(d.eval.poses, name), getattr(d_then.eval.poses, name),
                               equal_nan=True)
     dg, dt = d.diagnostics, d_then.diagnostics
     assert dg.path == dt.path == "optmatch" and dg.votes.sum() > 0
