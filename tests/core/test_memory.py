@@ -26,13 +26,17 @@ def test_a_forked_child_is_in_the_tree_and_its_own_pages_count():
     try:
         os.read(r, 1)
         assert pid in descendants(os.getpid())
+        before = tree_pss_mb(os.getpid())
         with TreeMemorySampler(period_s=0.05) as m:
             time.sleep(0.2)
+        after = tree_pss_mb(os.getpid())
         assert m.max_processes >= 2
-        # the child's 200 MB are in the tree's peak, once
-        alone = tree_pss_mb(os.getpid()) - tree_pss_mb(pid)
-        assert m.peak_mb - alone > 150
-        assert m.peak_mb < alone + 400
+        # the child's 200 MB are its own, and in the tree's peak once: the peak is the
+        # tree's PSS (read just before and after), not that plus the child again (the
+        # bounds hold however many other children the test process has at the time)
+        assert tree_pss_mb(pid) > 150
+        assert m.peak_mb > min(before, after) - 50
+        assert m.peak_mb < max(before, after) + 100
     finally:
         os.kill(pid, 9)
         os.waitpid(pid, 0)
