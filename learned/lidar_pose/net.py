@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from freecap_graph.core.skeleton import NUM_JOINTS
-from learned.smpl_solver.net import matrix_to_rot6d, rot6d_to_matrix
+from learned.smpl_solver.net import matrix_to_rot6d, rot6d_to_matrix, temporal_encoder
 
 NUM_BODY = 23
 NUM_FRAME_FEATURES = 3   # range / 10 m, centroid z, log1p(points) / 6
@@ -151,10 +151,7 @@ class LidarPoseNet(nn.Module):
         self.motion_proj = nn.Linear(NUM_MOTION_FEATURES, d)
         self.missing = nn.Parameter(torch.zeros(d))
         self.pos = nn.Parameter(torch.zeros(1, cfg.window, d))
-        layer = nn.TransformerEncoderLayer(d, cfg.num_heads, cfg.ff_mult * d, dropout=0.0,
-                                           activation="gelu", batch_first=True,
-                                           norm_first=True)
-        self.encoder = nn.TransformerEncoder(layer, cfg.num_layers, enable_nested_tensor=False)
+        self.encoder = temporal_encoder(d, cfg.num_heads, cfg.ff_mult, cfg.num_layers)
         self.norm = nn.LayerNorm(d)
         self.head_root = nn.Linear(d, 3)
         self.head_rel = nn.Linear(d, NUM_BODY * 3)

@@ -57,6 +57,15 @@ def matrix_to_rot6d(R: torch.Tensor) -> torch.Tensor:
     return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)
 
 
+def temporal_encoder(d_model: int, num_heads: int, ff_mult: int, num_layers: int
+                     ) -> nn.TransformerEncoder:
+    """The pre-norm GELU transformer over a window's frames, without dropout (batch first:
+    (B, T, d_model) in and out)."""
+    layer = nn.TransformerEncoderLayer(d_model, num_heads, ff_mult * d_model, dropout=0.0,
+                                       activation="gelu", batch_first=True, norm_first=True)
+    return nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
+
+
 def heading_rotation(joints: torch.Tensor) -> torch.Tensor:
     """(B, 3, 3) rotations about z taking each window's mean left direction onto +x.
 
@@ -111,10 +120,7 @@ class SmplRegressorNet(nn.Module):
         d = cfg.d_model
         self.inp = nn.Sequential(nn.Linear(NUM_FEATURES, d), nn.GELU(), nn.Linear(d, d))
         self.pos = nn.Parameter(torch.zeros(1, cfg.window, d))
-        layer = nn.TransformerEncoderLayer(d, cfg.num_heads, cfg.ff_mult * d, dropout=0.0,
-                                           activation="gelu", batch_first=True,
-                                           norm_first=True)
-        self.encoder = nn.TransformerEncoder(layer, cfg.num_layers, enable_nested_tensor=False)
+        self.encoder = temporal_encoder(d, cfg.num_heads, cfg.ff_mult, cfg.num_layers)
         self.norm = nn.LayerNorm(d)
         self.head_rot = nn.Linear(d, NUM_JOINTS * 6)
         self.head_off = nn.Linear(d, 3)
