@@ -1,4 +1,5 @@
-"""Read and write LiDAR point clouds: ``.pcd`` (pypcd4), ``.ply`` (plyfile), ``.npy``/``.npz``.
+"""Read and write LiDAR point clouds: ``.pcd`` (pypcd4), ``.ply`` (plyfile), ``.npy``/``.npz``,
+KITTI ``.bin`` (float32 x y z intensity records).
 
 Every reader returns ``(N, 3) float32`` x, y, z in the file's units (the project expects
 metres in the LiDAR frame). Other per-point fields (intensity, ring, colour) are ignored.
@@ -20,8 +21,9 @@ from freecap_graph.io.errors import InputError
 
 logger = logging.getLogger(__name__)
 
-SUPPORTED_SUFFIXES = (".pcd", ".ply", ".npy", ".npz")
+SUPPORTED_SUFFIXES = (".pcd", ".ply", ".npy", ".npz", ".bin")
 NPZ_KEY = "points"
+KITTI_BIN_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4")])
 _XYZ = ("x", "y", "z")
 
 
@@ -138,7 +140,18 @@ def _read_npz(path: Path) -> np.ndarray:
     return _as_xyz(path, NPZ_KEY, arr)
 
 
-_READERS = {".pcd": _read_pcd, ".ply": _read_ply, ".npy": _read_npy, ".npz": _read_npz}
+def _read_bin(path: Path) -> np.ndarray:
+    size = path.stat().st_size
+    if size % KITTI_BIN_DTYPE.itemsize:
+        raise InputError(path, "data", f"size {size} bytes is not a whole number of KITTI "
+                                       f"records (float32 x y z intensity, "
+                                       f"{KITTI_BIN_DTYPE.itemsize} bytes each)")
+    rec = np.fromfile(path, dtype=KITTI_BIN_DTYPE)
+    return np.stack([rec[f] for f in _XYZ], axis=1)
+
+
+_READERS = {".pcd": _read_pcd, ".ply": _read_ply, ".npy": _read_npy, ".npz": _read_npz,
+            ".bin": _read_bin}
 
 
 def read_point_cloud_with_count(path: str | Path) -> LoadedPointCloud:
@@ -146,8 +159,9 @@ def read_point_cloud_with_count(path: str | Path) -> LoadedPointCloud:
 
     Args:
         path: a ``.pcd`` (ascii, binary or binary_compressed), ``.ply`` (ascii or binary),
-            ``.npy`` ((N, 3) or (N, C>=3) array, x y z first) or ``.npz`` (array under key
-            ``points``) file. Pickled arrays are refused.
+            ``.npy`` ((N, 3) or (N, C>=3) array, x y z first), ``.npz`` (array under key
+            ``points``) or KITTI ``.bin`` (little-endian float32 x y z intensity records)
+            file. Pickled arrays are refused.
 
     Returns:
         The finite points as (N, 3) float32 and the number of dropped points.
@@ -179,12 +193,13 @@ def read_point_cloud(path: str | Path) -> np.ndarray:
 
 
 def write_point_cloud(path: str | Path, points: np.ndarray, *, binary: bool = True) -> None:
-    """Write (N, 3) points as float32 to ``.pcd``, ``.ply``, ``.npy`` or ``.npz``.
+    """Write (N, 3) points as float32 to ``.pcd``, ``.ply``, ``.npy``, ``.npz`` or ``.bin``.
 
     Args:
         path: output file; the extension picks the format.
         points: (N, 3) array, converted to float32. Non-finite values are written as is.
-        binary: for ``.pcd`` and ``.ply``, binary (default) or ascii data.
+        binary: for ``.pcd`` and ``.ply``, binary (default) or ascii data. A KITTI ``.bin``
+            is always binary, with intensity 0.
     """
     p = Path(path)
     suffix = _suffix(p)
@@ -206,5 +221,9 @@ def write_point_cloud(path: str | Path, points: np.ndarray, *, binary: bool = Tr
         plyfile.PlyData([el], text=not binary).write(str(p))
     elif suffix == ".npy":
         np.save(p, pts, allow_pickle=False)
+    elif suffix == ".bin":
+        rec = np.zeros(pts.shape[0], dtype=KITTI_BIN_DTYPE)
+        rec["x"], rec["y"], rec["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
+        rec.tofile(p)
     else:
         np.savez(p, **{NPZ_KEY: pts})

@@ -329,10 +329,12 @@ def _pointcloud2_msg(types, t_s: float, cloud: np.ndarray, frame_id: str, ros1: 
 
 def write_pointcloud_bag(path: str | Path, topic: str, timestamps_s: Sequence[float],
                          clouds: Sequence[np.ndarray], storage: str = "mcap", *,
-                         frame_id: str = "lidar") -> Path:
+                         frame_id: str = "lidar",
+                         receive_times_s: Sequence[float] | None = None) -> Path:
     """Write clouds as ``sensor_msgs/PointCloud2`` (float32 x y z intensity) to a new bag.
 
-    Each message's header stamp and receive time are its ``timestamps_s`` entry.
+    Each message's header stamp is its ``timestamps_s`` entry, and so is its receive time
+    unless ``receive_times_s`` is given.
 
     Args:
         path: the bag to create (a folder for ROS2, a ``.bag`` file for ``"ros1"``); it
@@ -342,6 +344,7 @@ def write_pointcloud_bag(path: str | Path, topic: str, timestamps_s: Sequence[fl
         clouds: F arrays (N, 3) x y z (intensity 0) or (N, 4) x y z intensity.
         storage: ``"mcap"`` or ``"sqlite3"`` (ROS2 bag), or ``"ros1"`` (ROS1 ``.bag``).
         frame_id: the header frame.
+        receive_times_s: (F,) the bag's record times, s (default: ``timestamps_s``).
 
     Returns:
         The path written.
@@ -352,6 +355,10 @@ def write_pointcloud_bag(path: str | Path, topic: str, timestamps_s: Sequence[fl
         raise ValueError(f"storage: expected one of {BAG_STORAGES}, got {storage!r}")
     if len(timestamps_s) != len(clouds):
         raise ValueError(f"{len(timestamps_s)} timestamps for {len(clouds)} clouds")
+    if receive_times_s is None:
+        receive_times_s = timestamps_s
+    if len(receive_times_s) != len(clouds):
+        raise ValueError(f"{len(receive_times_s)} receive times for {len(clouds)} clouds")
     p = Path(path)
     ros1 = storage == "ros1"
     if ros1:
@@ -369,7 +376,7 @@ def write_pointcloud_bag(path: str | Path, topic: str, timestamps_s: Sequence[fl
         serialize = store.serialize_cdr
     with writer:
         conn = writer.add_connection(topic, POINTCLOUD2, typestore=store)
-        for t_s, cloud in zip(timestamps_s, clouds):
+        for t_s, r_s, cloud in zip(timestamps_s, receive_times_s, clouds):
             msg = _pointcloud2_msg(store.types, float(t_s), cloud, frame_id, ros1)
-            writer.write(conn, s_to_ns(float(t_s)), serialize(msg, POINTCLOUD2))
+            writer.write(conn, s_to_ns(float(r_s)), serialize(msg, POINTCLOUD2))
     return p

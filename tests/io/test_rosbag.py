@@ -198,3 +198,14 @@ def test_writer_refuses_bad_arguments(tmp_path):
         write_pointcloud_bag(tmp_path / "b", "/p", [0.0], [np.zeros((1, 3))], storage="zip")
     with pytest.raises(ValueError, match="1 timestamps for 2"):
         write_pointcloud_bag(tmp_path / "b", "/p", [0.0], [np.zeros((1, 3))] * 2)
+    with pytest.raises(ValueError, match="1 receive times for 2"):
+        write_pointcloud_bag(tmp_path / "b", "/p", [0.0, 1.0], [np.zeros((1, 3))] * 2,
+                             receive_times_s=[0.0])
+
+
+def test_receive_times_apart_from_stamps(tmp_path):
+    write_pointcloud_bag(tmp_path / "b", "/p", [1.5, 1.0], [np.ones((2, 3))] * 2,
+                         receive_times_s=[2.0, 2.5])
+    msgs = list(iter_bag_messages(tmp_path / "b", "/p"))
+    assert [m.receive_time_ns for m in msgs] == [2_000_000_000, 2_500_000_000]
+    assert [m.header_stamp_ns for m in msgs] == [1_500_000_000, 1_000_000_000]
