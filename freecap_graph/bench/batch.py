@@ -479,6 +479,13 @@ def _f(x, nd: int = 1) -> str:
     return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
 
 
+def _not_run_line(label: str, single: dict | None) -> str:
+    """The report line of a one-process run that was skipped (None) or failed."""
+    if single is None:
+        return f"  {label:<9}not run (--single-max-s)"
+    return f"  {label:<9}failed after {_f(single['after_s'])} s: {single['failed']}"
+
+
 def run_bench_batch_cmd(args) -> int:
 
     from freecap_graph.distributed.cluster import quiet_dask_logs
@@ -525,10 +532,8 @@ def run_bench_batch_cmd(args) -> int:
               f"({_f(w['simulate_s'])} s simulating), worker peak {_f(w['worker_peak_rss_mb'], 0)}"
               f" MB, driver peak {_f(w['driver_peak_rss_mb'], 0)} MB, MPJPE PS "
               f"{_f(w['mpjpe_ps_mm'])} / PST {_f(w['mpjpe_pst_mm'])} mm")
-        if s1 is None:
-            print("  whole    not run (--single-max-s)")
-        elif "failed" in s1:
-            print(f"  whole    failed after {_f(s1['after_s'])} s: {s1['failed']}")
+        if s1 is None or "failed" in s1:
+            print(_not_run_line("whole", s1))
         else:
             print(f"  whole    1 process: simulate {_f(s1['simulate_s'])} s + pipeline "
                   f"{_f(s1['pipeline_s'])} s, peak {_f(s1['peak_rss_mb'], 0)} MB (after "
@@ -543,10 +548,8 @@ def run_bench_batch_cmd(args) -> int:
               f"used), worker peak "
               f"{_f(c['worker_peak_rss_mb'], 0)} MB (baseline {_f(c['worker_baseline_rss_mb'], 0)}"
               f" MB), MPJPE PS {_f(c['mpjpe_ps_mm'])} mm")
-        if s is None:
-            print("  single   not run (--single-max-s)")
-        elif "failed" in s:
-            print(f"  single   failed after {_f(s['after_s'])} s: {s['failed']}")
+        if s is None or "failed" in s:
+            print(_not_run_line("single", s))
         else:
             a = L["agreement"]
             print(f"  single   1 process: {_f(s['wall_s'])} s, peak {_f(s['peak_rss_mb'], 0)} MB "
