@@ -1,6 +1,7 @@
-"""BVH retargeting: a BVH clip (CMU/MotionBuilder-style names) onto the SMPL-24 body model.
+"""BVH retargeting: a BVH clip (any studio's joint names) onto the SMPL-24 body model.
 
-The joint correspondence is ``freecap_graph.body.bvh_mapping``'s; this module turns the BVH
+The joint correspondence is ``freecap_graph.body.bvh_mapping``'s (name words, an optional
+explicit ``JointMap``, End Sites for a missing Head or toes); this module turns the BVH
 bones into SMPL rotations, scales the root path, puts the soles on the floor and scores the
 result (``retarget_bvh``). Frame conventions: ``freecap_graph.body.motion``.
 """
@@ -20,6 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from freecap_graph.body.bvh_mapping import (
     SMPL_CHILDREN,
+    JointMap,
     bvh_tree,
     map_joints,
     mapped_ancestor,
@@ -62,6 +64,8 @@ class RetargetResult:
             BVH counterpart.
         source_joints: (24,) the BVH joint each SMPL joint was compared with, or None.
         unit_m: metres per BVH length unit (given or detected).
+        unit_name: that unit in words: ``"m"``, ``"cm"``, ``"mm"``, ``"inch"`` or ``"CMU"``
+            when detected, ``"given"`` when passed in.
         body_scale: SMPL size over BVH size (legs or height, see ``retarget_bvh``), applied
             to the root path.
         ground_offset_m: vertical shift applied to put the soles on the floor (0 if off).
@@ -80,6 +84,7 @@ class RetargetResult:
     body_scale: float
     ground_offset_m: float
     bone_angle_error_deg: float
+    unit_name: str
 
 
 def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -147,14 +152,16 @@ _SCALE_BY = ("legs", "height")
 _GROUND_PERCENTILE = 20.0  # of the per-frame lowest sole point, set to y = 0
 
 
-_UNIT_CANDIDATES_M = (1.0, 0.01, 0.001, 0.0254, CMU_UNIT_M)
+_UNIT_CANDIDATES_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "CMU": CMU_UNIT_M}
+_UNIT_WARN_RATIO = 1.5  # a detected body this much larger or smaller than the model: warn
 
 
-def _detect_unit_m(bvh_height_units: float, smpl_height_m: float) -> float:
-    """The length unit (m, cm, mm, inch, CMU) that makes the BVH body closest in size to
-    the SMPL body (ratio compared in log space)."""
-    return min(_UNIT_CANDIDATES_M,
-               key=lambda u: abs(math.log(bvh_height_units * u / smpl_height_m)))
+def _detect_unit(bvh_height_units: float, smpl_height_m: float) -> tuple[str, float]:
+    """The length unit (name, metres per unit: m, cm, mm, inch, CMU) that makes the BVH
+    body closest in size to the SMPL body (ratio compared in log space)."""
+    name = min(_UNIT_CANDIDATES_M, key=lambda n: abs(
+        math.log(bvh_height_units * _UNIT_CANDIDATES_M[n] / smpl_height_m)))
+    return name, _UNIT_CANDIDATES_M[name]
 
 
 def _retarget_rotations(src: np.ndarray, smpl_rest: np.ndarray, bvh_rest: np.ndarray,
@@ -178,11 +185,12 @@ def _retarget_rotations(src: np.ndarray, smpl_rest: np.ndarray, bvh_rest: np.nda
     without matched descendants (feet, head, hands) takes ``G_s A_parent``.
 
     Args:
-        src: (24,) BVH index per SMPL joint or -1.
+        src: (24,) BVH tree node per SMPL joint or -1.
         smpl_rest: (24, 3) SMPL rest joints.
-        bvh_rest: (J, 3) BVH rest positions.
-        bvh_pos: (F, J, 3) BVH posed positions.
-        bvh_rot: (F, J, 3, 3) BVH joint-to-world rotations (relative to the rest pose).
+        bvh_rest: (N, 3) BVH rest positions of the tree nodes (joints, then End Sites).
+        bvh_pos: (F, N, 3) BVH posed positions.
+        bvh_rot: (F, N, 3, 3) BVH node-to-world rotations (relative to the rest pose; an
+            End Site has its joint's).
     Returns:
         (F, 24, 3, 3) SMPL joint-to-world rotations.
     """
@@ -267,8 +275,12 @@ def retarget_bvh(path: str | os.PathLike, *, model: BodyModel | None = None,
                  fps: float | None = None, unit_m: float | None = None,
                  beta: np.ndarray | None = None, fit_beta: bool = False,
                  scale_by: str = "legs", ground: bool = True,
-                 up_axis: str = "y") -> RetargetResult:
-    """Retarget a BVH clip (CMU/MotionBuilder-style names) onto the SMPL-24 body model.
+                 up_axis: str = "y", joint_map: JointMap | None = None) -> RetargetResult:
+    """Retarget a BVH clip onto the SMPL-24 body model.
+
+    Joints: by name words (CMU, Mixamo ``mixamorig:LeftUpLeg``, ``UpperLeg_L``,
+    ``l_thigh`` ...; ``bvh_mapping.map_joints``), a root above the hips allowed, the End Site
+    standing in for a missing Head or toe joint; ``joint_map`` names any of them explicitly.
 
     Rotations: the SMPL bones are rotated to point along the matched BVH bones, frame by
     frame, with the twist about each bone taken from the BVH joint rotation
@@ -290,7 +302,8 @@ def retarget_bvh(path: str | os.PathLike, *, model: BodyModel | None = None,
         fps: resample the result to this rate; the source rate if None. The reported
             error is computed at the source rate.
         unit_m: metres per BVH length unit; detected from the skeleton size if None
-            (metre, cm, mm, inch or the CMU unit ``CMU_UNIT_M``).
+            (metre, cm, mm, inch or the CMU unit ``CMU_UNIT_M``; logged and returned as
+            ``unit_name``).
         beta: (10,) body shape; zeros if None.
         fit_beta: fit the shape to the BVH bone lengths in metres instead (``_fit_beta``);
             exclusive with ``beta``. The error then measures what the shape space cannot
@@ -298,10 +311,13 @@ def retarget_bvh(path: str | os.PathLike, *, model: BodyModel | None = None,
         scale_by: ``"legs"`` or ``"height"``, see above.
         ground: put the soles on the floor (else the root height is the scaled BVH one).
         up_axis: ``"y"`` or ``"z"``, the BVH world's up axis.
+        joint_map: explicit SMPL -> BVH joint names (``bvh_mapping.read_joint_map``); the
+            joints it leaves out are matched as usual.
 
     Raises:
-        InputError: unreadable BVH, or required joints (pelvis, hips, knees, ankles,
-            shoulders, elbows, wrists, head) without a match, naming them.
+        InputError: unreadable BVH, a ``joint_map`` name the file lacks, or required joints
+            (hips, knees, ankles, shoulders, elbows, wrists, head) without a match, naming
+            each with the names it tried.
     """
     if up_axis not in ("y", "z"):
         raise ValueError(f"up_axis: expected 'y' or 'z', got {up_axis!r}")
@@ -315,14 +331,22 @@ def retarget_bvh(path: str | os.PathLike, *, model: BodyModel | None = None,
     if bvh.num_frames == 0:
         raise InputError(path, "MOTION", "no frames")
     tree = bvh_tree(bvh)
-    src = map_joints(tree, path)
+    src = map_joints(tree, path, joint_map)
     mapped = src >= 0
     bvh_rest_mapped = np.zeros((NUM_JOINTS, 3))
     bvh_rest_mapped[mapped] = tree.rest[src[mapped]]
+    unit_name = "given"
     if unit_m is None:
-        unit_m = _detect_unit_m(_chain_length(bvh_rest_mapped, src),
-                                _chain_length(model.rest_joints(beta), src))
-        logger.info("%s: BVH unit detected as %.6g m", path, unit_m)
+        bvh_height, smpl_height_m = (_chain_length(bvh_rest_mapped, src),
+                                     _chain_length(model.rest_joints(beta), src))
+        unit_name, unit_m = _detect_unit(bvh_height, smpl_height_m)
+        logger.info("%s: BVH unit detected as %s (%.6g m per unit; height proxy %.3g units "
+                    "= %.2f m, model %.2f m)", path, unit_name, unit_m, bvh_height,
+                    bvh_height * unit_m, smpl_height_m)
+        if abs(math.log(bvh_height * unit_m / smpl_height_m)) > math.log(_UNIT_WARN_RATIO):
+            logger.warning("%s: no length unit gives a body near the model's size (%.2f m "
+                           "as %s against %.2f m); pass unit_m", path, bvh_height * unit_m,
+                           unit_name, smpl_height_m)
     if fit_beta:
         beta = _fit_beta(model, src, tree.rest * unit_m)
         logger.info("%s: fitted beta %s", path, np.array2string(beta, precision=2))
@@ -333,7 +357,7 @@ def retarget_bvh(path: str | os.PathLike, *, model: BodyModel | None = None,
         body_scale = (_chain_length(smpl_rest, src)
                       / (_chain_length(bvh_rest_mapped, src) * unit_m))
 
-    pos, rot = bvh.forward_kinematics(scale=unit_m)
+    pos, rot = bvh.forward_kinematics(scale=unit_m, include_end_sites=True)  # tree nodes
     rest = tree.rest * unit_m
     if up_axis == "z":
         m = Z_UP_TO_Y_UP
@@ -371,7 +395,7 @@ def retarget_bvh(path: str | os.PathLike, *, model: BodyModel | None = None,
                 body_scale, scale_by, 1000 * error_m, bone_deg)
     motion = native if fps is None else native.resample(fps)
     return RetargetResult(motion, error_m, per_joint, names, float(unit_m), float(body_scale),
-                          ground_offset_m, bone_deg)
+                          ground_offset_m, bone_deg, unit_name)
 
 
 def _angle_rad(a: np.ndarray, b: np.ndarray) -> np.ndarray:
