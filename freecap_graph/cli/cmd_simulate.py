@@ -1,7 +1,7 @@
 """``freecap simulate``: simulate a session (one LiDAR, moving cameras) with ground truth.
 
-    freecap simulate --scene NAME_OR_YAML [--motion FILE.bvh ...] [--persons N]
-                     [--cameras C] [--frames F] [--render] --seed S --out DIR
+    freecap simulate --scene NAME_OR_YAML [--motion FILE.bvh ...] [--joint-map FILE.yaml]
+                     [--persons N] [--cameras C] [--frames F] [--render] --seed S --out DIR
 """
 
 from __future__ import annotations
@@ -19,6 +19,10 @@ def register(sub) -> None:
                    help="preset (tiny, humanm3_like, freemotion_like) or a scene YAML file")
     p.add_argument("--motion", nargs="+", action="extend", default=[], metavar="FILE",
                    help="BVH clip(s) (or AMASS .npz) for the people, handed out in turn")
+    p.add_argument("--joint-map", metavar="FILE.yaml",
+                   help="explicit BVH joint names for the --motion BVH files, one "
+                        "'smpl_joint: BVH joint' per line (e.g. 'left_hip: Thigh_L'); the "
+                        "joints it leaves out are matched by name as usual")
     p.add_argument("--persons", type=int, help="override people.count")
     p.add_argument("--cameras", type=int, help="override cameras.count")
     p.add_argument("--frames", type=int, help="override lidar.frames (sweeps)")
@@ -33,8 +37,9 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def load_motion(path: str, model, fps: float):
-    """A motion file as a ``Motion`` at ``fps``: BVH (retargeted) or AMASS ``.npz``."""
+def load_motion(path: str, model, fps: float, joint_map=None):
+    """A motion file as a ``Motion`` at ``fps``: BVH (retargeted, with ``joint_map``, a
+    ``bvh_mapping.JointMap``, if given) or AMASS ``.npz``."""
     from freecap_graph.body.amass import load_amass_npz
     from freecap_graph.body.retarget import retarget_bvh
     from freecap_graph.io.errors import InputError
@@ -44,8 +49,9 @@ def load_motion(path: str, model, fps: float):
         raise InputError(p, "motion", "file not found")
     try:
         if p.suffix.lower() == ".bvh":
-            res = retarget_bvh(p, model=model, fps=fps)
-            logger.info("%s: retargeted, mean joint error %.1f mm", p, 1000 * res.joint_error_m)
+            res = retarget_bvh(p, model=model, fps=fps, joint_map=joint_map)
+            logger.info("%s: retargeted (unit %s), mean joint error %.1f mm", p,
+                        res.unit_name, 1000 * res.joint_error_m)
             return res.motion
         if p.suffix.lower() == ".npz":
             return load_amass_npz(p, model=model).resample(fps)
@@ -68,8 +74,14 @@ def run(args) -> int:
 
     params = load_scene_params(args.scene).with_overrides(
         persons=args.persons, cameras=args.cameras, frames=args.frames)
+    joint_map = None
+    if args.joint_map is not None:
+        from freecap_graph.body.bvh_mapping import read_joint_map
+
+        joint_map = read_joint_map(args.joint_map)
     model = load_body_model("anny24")
-    motions = [load_motion(m, model, params.people.motion_rate_hz) for m in args.motion]
+    motions = [load_motion(m, model, params.people.motion_rate_hz, joint_map)
+               for m in args.motion]
     if args.window_s is not None:
         return _run_windows(args, params, model, motions)
     with tqdm(total=1, desc="scene", leave=False, disable=getattr(args, "quiet", False)) as bar:
