@@ -1,5 +1,12 @@
 """``freecap eval RESULT_DIR --gt SESSION_DIR [--json OUT.json]``: every metric against the
-session's ground truth, and each camera's ATE (evo-style, no alignment and rigid)."""
+session's ground truth, and each camera's ATE (evo-style, no alignment and rigid, over the
+camera's valid frames).
+
+Result tracks are paired with ground-truth people by their ids when those are the
+session's LiDAR tracks (a stand-in run), and by spatio-temporal overlap otherwise (a
+learned front-end numbers its own tracks): ``evaluation.pairing``. The pairing used and
+its pairs are printed and written to the JSON.
+"""
 
 from __future__ import annotations
 
@@ -7,66 +14,76 @@ import json
 
 
 def register(sub) -> None:
+    from freecap_graph.evaluation.pairing import DEFAULT_MAX_PAIR_DIST_M, PAIRING_METHODS
+
     p = sub.add_parser("eval", help="evaluate a result folder against a session's ground truth")
     p.add_argument("result", help="result folder written by freecap run")
     p.add_argument("--gt", required=True, help="session folder with ground truth")
     p.add_argument("--json", default=None, help="write the metrics here")
+    p.add_argument("--pairing", choices=PAIRING_METHODS, default="auto",
+                   help="how result tracks find their ground-truth person: ids (the "
+                        "session's LiDAR tracks), overlap (Hungarian on the mean joint "
+                        "distance over shared frames), auto (ids when they are the same "
+                        "people, else overlap)")
+    p.add_argument("--max-pair-m", type=float, default=DEFAULT_MAX_PAIR_DIST_M,
+                   help="overlap pairing refuses a track farther than this (mean joint "
+                        "distance, metres) from every person")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     import numpy as np
 
-    from freecap_graph.core.types import JointEstimates
-    from freecap_graph.evaluation.session_eval import evaluate_result
-    from freecap_graph.evaluation.trajectory import ate
+    from freecap_graph.evaluation.session_eval import evaluate_tracks, joints_on_frames
     from freecap_graph.export.result import read_result
     from freecap_graph.io.atomic import atomic_write_text
     from freecap_graph.io.errors import InputError
     from freecap_graph.io.jsonio import to_jsonable
     from freecap_graph.io.session import read_session
 
+    if not args.max_pair_m > 0:
+        raise InputError("--max-pair-m", str(args.max_pair_m), "must be a positive distance")
     res = read_result(args.result)
     session = read_session(args.gt, load_scans=False)
     gt = session.ground_truth
     if gt is None:
-        raise InputError(args.gt, "ground_truth", "the session has no ground truth to evaluate against")
+        raise InputError(args.gt, "ground_truth",
+                         "the session has no ground truth to evaluate against")
+    K = gt.joints_w.shape[1]
     lp = session.lidar_people
-    K = len(lp.timestamps_s)
-    joints = np.full((len(lp.track_ids), K, 24, 3), np.nan)
-    index = {int(t): i for i, t in enumerate(lp.track_ids)}
-    for person in res.people:
-        if person.track_id not in index:
-            raise InputError(args.result, f"people/track_{person.track_id}",
-                             "track id not in the session's LiDAR tracks (wrong --gt session?)")
-        n = min(K, len(person.joints_w))
-        joints[index[person.track_id], :n] = person.joints_w[:n]
+    grid = lp.timestamps_s if lp is not None and len(lp.timestamps_s) == K else None
+    session_tracks = lp.track_ids if lp is not None else None
+    track_ids = np.array([p.track_id for p in res.people], np.int64)
+    joints = np.stack([joints_on_frames(p.timestamps_s, np.where(p.valid[:, None, None],
+                                                                 p.joints_w, np.nan),
+                                        grid, K, 0.5 / session.lidar_rate_hz)
+                       for p in res.people]) if res.people else np.zeros((0, K, 24, 3))
     trajs = {c.camera_id: c.trajectory for c in res.cameras}
-    metrics = evaluate_result(JointEstimates(lp.timestamps_s, lp.track_ids, joints), trajs, gt,
-                              session.lidar_rate_hz)
-    metrics["camera_ate"] = {}
-    for cid, traj in trajs.items():
-        if cid not in gt.camera_wTc:
-            continue
-        est = np.where(traj.valid[:, None, None], traj.wTc, np.nan)
-        n = min(len(est), len(gt.camera_wTc[cid]))
-        row = {}
-        for align in ("none", "rigid"):
-            try:
-                errs = ate(est[:n], gt.camera_wTc[cid][:n], align=align).errors
-                row[align] = {"trans_rmse_cm": errs.trans_rmse_m * 100,
-                              "trans_median_cm": errs.trans_median_m * 100,
-                              "rot_median_deg": errs.rot_median_deg}
-            except ValueError as e:
-                row[align] = {"error": str(e)}
-        metrics["camera_ate"][cid] = row
+    try:
+        metrics, pairing = evaluate_tracks(track_ids, joints, trajs, gt, session.lidar_rate_hz,
+                                           session_tracks, args.pairing, args.max_pair_m)
+    except ValueError as e:  # --pairing ids on a result whose ids are not the session's
+        raise InputError(args.result, "--pairing", str(e)) from None
+    print(f"pairing: {pairing.method} ({pairing.reason})")
+    for p in pairing.pairs:
+        print(f"  track {p.track_id} -> person {p.person_id}: {p.mean_dist_m:.3f} m over "
+              f"{p.shared_frames} frames")
+    if pairing.unpaired_track_ids:
+        print(f"  unpaired tracks: {', '.join(map(str, pairing.unpaired_track_ids))}")
+    if len(track_ids) and not pairing.pairs:
+        print(f"  no result track lies within {args.max_pair_m:g} m of a ground-truth person "
+              "(wrong --gt session?)")
     j = metrics["joints"]
     print(f"MPJPE PS {j['mpjpe_ps_mm']:.1f} mm | PST {j['mpjpe_pst_mm']:.1f} mm | "
           f"accel {j['accel_err_mps2']:.2f} m/s^2 | coverage {j['coverage']:.0%}")
     for cid, row in metrics["camera_ate"].items():
-        r = row.get("none", {})
+        r = row["none"]
+        used = f"{row['frames']}/{row['frames_total']} valid frames"
         if "trans_rmse_cm" in r:
-            print(f"camera {cid}: ATE RMSE {r['trans_rmse_cm']:.1f} cm, median rot {r['rot_median_deg']:.2f} deg")
+            print(f"camera {cid}: ATE RMSE {r['trans_rmse_cm']:.1f} cm, median rot "
+                  f"{r['rot_median_deg']:.2f} deg ({used})")
+        else:
+            print(f"camera {cid}: no ATE ({r['error']}; {used})")
     if args.json:
         atomic_write_text(args.json, json.dumps(to_jsonable(metrics), indent=2))
     return 0
