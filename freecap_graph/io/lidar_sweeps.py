@@ -20,7 +20,7 @@ import csv
 import logging
 import re
 import statistics
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from decimal import Decimal
 from pathlib import Path
 
@@ -53,6 +53,8 @@ class LidarSweeps:
         topic: (bag sources) the PointCloud2 topic; None for a folder.
         receive_time_ns: (bag sources) (F,) int64 the bag's receive time of each sweep.
         occurrence: (bag sources) (F,) int64 index among the messages received at that time.
+
+    A bag source keeps the bag open between reads: ``close()`` it (or use ``with``) when done.
     """
 
     timestamps_s: np.ndarray
@@ -62,6 +64,7 @@ class LidarSweeps:
     topic: str | None = None
     receive_time_ns: np.ndarray | None = None
     occurrence: np.ndarray | None = None
+    _open_bag: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.timestamps_s.shape[0])
@@ -77,9 +80,29 @@ class LidarSweeps:
             raise IndexError(f"sweep {i} of {len(self)}")
         if self.topic is None:
             return read_point_cloud(self.files[i])
-        m = rosbag.read_bag_message(self.source, self.topic, int(self.receive_time_ns[i]),
-                                    int(self.occurrence[i]))
+        bag = self._open_bag.get("bag")
+        if bag is None:
+            bag = self._open_bag["bag"] = rosbag.BagTopic(self.source, self.topic)
+        m = bag.message_at(int(self.receive_time_ns[i]), int(self.occurrence[i]))
         return rosbag.read_pointcloud2(m.msg, source=f"{self.source} {self.topic}")
+
+    def close(self) -> None:
+        """Close the bag a bag source holds open (a no-op for folders); reads reopen it."""
+        bag = self._open_bag.pop("bag", None)
+        if bag is not None:
+            bag.close()
+
+    def __enter__(self) -> LidarSweeps:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __getstate__(self) -> dict:
+        # an open bag does not travel (e.g. to a Dask worker): the copy reopens it
+        state = dict(self.__dict__)
+        state["_open_bag"] = {}
+        return state
 
 
 def _natural_key(name: str) -> list:

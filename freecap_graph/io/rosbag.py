@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterator, Sequence
-from contextlib import closing, contextmanager
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,9 +84,8 @@ def resolve_bag_path(path: str | Path) -> Path:
                                 "holding metadata.yaml")
 
 
-@contextmanager
-def _open_reader(path: Path) -> Iterator:
-    """An open ``AnyReader`` on ``path``; unreadable bags raise ``InputError``."""
+def _opened_reader(path: Path):
+    """An open ``AnyReader`` on ``path`` (the caller closes it); ``InputError`` if unreadable."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import Stores, get_typestore
 
@@ -96,10 +95,7 @@ def _open_reader(path: Path) -> Iterator:
         reader.open()
     except (AnyReaderError, OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(path, "bag", f"cannot read the bag ({e})") from None
-    try:
-        yield reader
-    finally:
-        reader.close()
+    return reader
 
 
 def bag_topics(path: str | Path) -> dict[str, str]:
@@ -109,8 +105,11 @@ def bag_topics(path: str | Path) -> dict[str, str]:
         InputError: not a bag, or a bag ``rosbags`` cannot read.
     """
     p = resolve_bag_path(path)
-    with _open_reader(p) as reader:
+    reader = _opened_reader(p)
+    try:
         return {name: info.msgtype or "?" for name, info in reader.topics.items()}
+    finally:
+        reader.close()
 
 
 def check_topic(path: str | Path, topic: str | None, msgtypes: Sequence[str]) -> str:
@@ -150,6 +149,80 @@ def _header_stamp_ns(msg: object) -> int | None:
     return ns if ns > 0 else None
 
 
+class BagTopic:
+    """One topic of a bag, read through one open reader (open once, fetch many).
+
+    Use as a context manager (or call ``close``). Not thread-safe.
+
+    Raises:
+        InputError: not a bag, an unreadable one, or no such topic.
+    """
+
+    def __init__(self, path: str | Path, topic: str) -> None:
+        self.path = resolve_bag_path(path)
+        self.topic = topic
+        self._reader = _opened_reader(self.path)
+        self._conns = [c for c in self._reader.connections if c.topic == topic]
+        if not self._conns:
+            self.close()
+            raise InputError(self.path, "topic", f"no topic {topic!r} in the bag")
+
+    def close(self) -> None:
+        """Close the bag (idempotent)."""
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
+
+    def __enter__(self) -> BagTopic:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def messages(self, start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[BagMessage]:
+        """Yield the topic's messages received in ``[start_ns, stop_ns)``, in bag order.
+
+        Raises:
+            InputError: a corrupt record or a message that cannot be decoded.
+        """
+        from rosbags.highlevel import AnyReaderError
+        from rosbags.rosbag1 import ReaderError as ReaderError1
+        from rosbags.rosbag2 import ReaderError as ReaderError2
+
+        if self._reader is None:
+            raise ValueError(f"{self.path}: BagTopic is closed")
+        records = self._reader.messages(connections=self._conns, start=start_ns, stop=stop_ns)
+        while True:
+            try:
+                conn, t_ns, raw = next(records)
+            except StopIteration:
+                return
+            except (ReaderError1, ReaderError2, OSError, ValueError, KeyError) as e:
+                raise InputError(self.path, "bag", f"corrupt or truncated bag ({e})") from None
+            try:
+                msg = self._reader.deserialize(raw, conn.msgtype)
+            except AnyReaderError as e:
+                raise InputError(self.path, self.topic, f"cannot decode a {conn.msgtype} "
+                                                        f"message received at {t_ns} ns "
+                                                        f"({e})") from None
+            yield BagMessage(int(t_ns), _header_stamp_ns(msg), msg)
+
+    def message_at(self, receive_time_ns: int, occurrence: int = 0) -> BagMessage:
+        """The ``occurrence``-th message received at ``receive_time_ns``.
+
+        Raises:
+            InputError: no such message (the bag changed since its times were read).
+        """
+        t = int(receive_time_ns)
+        with closing(self.messages(t, t + 1)) as messages:
+            for k, m in enumerate(messages):
+                if k == occurrence:
+                    return m
+        raise InputError(self.path, self.topic, f"no message #{occurrence} received at "
+                                                f"{t} ns")
+
+
 def iter_bag_messages(path: str | Path, topic: str, *, start_ns: int | None = None,
                       stop_ns: int | None = None) -> Iterator[BagMessage]:
     """Yield a topic's messages in bag (receive-time) order, deserialised.
@@ -162,29 +235,8 @@ def iter_bag_messages(path: str | Path, topic: str, *, start_ns: int | None = No
     Raises:
         InputError: not a bag, no such topic, or a message that cannot be decoded.
     """
-    from rosbags.highlevel import AnyReaderError
-    from rosbags.rosbag1 import ReaderError as ReaderError1
-    from rosbags.rosbag2 import ReaderError as ReaderError2
-
-    p = resolve_bag_path(path)
-    with _open_reader(p) as reader:
-        conns = [c for c in reader.connections if c.topic == topic]
-        if not conns:
-            raise InputError(p, "topic", f"no topic {topic!r} in the bag")
-        records = reader.messages(connections=conns, start=start_ns, stop=stop_ns)
-        while True:
-            try:
-                conn, t_ns, raw = next(records)
-            except StopIteration:
-                return
-            except (ReaderError1, ReaderError2, OSError, ValueError, KeyError) as e:
-                raise InputError(p, "bag", f"corrupt or truncated bag ({e})") from None
-            try:
-                msg = reader.deserialize(raw, conn.msgtype)
-            except AnyReaderError as e:
-                raise InputError(p, topic, f"cannot decode a {conn.msgtype} message received "
-                                           f"at {t_ns} ns ({e})") from None
-            yield BagMessage(int(t_ns), _header_stamp_ns(msg), msg)
+    with BagTopic(path, topic) as bag:
+        yield from bag.messages(start_ns, stop_ns)
 
 
 def bag_times(path: str | Path, topic: str, *, progress: bool = False) -> BagTimes:
@@ -214,21 +266,6 @@ def bag_times(path: str | Path, topic: str, *, progress: bool = False) -> BagTim
         logger.warning("%s %s: %s", path, topic, source)
     times_s = np.array([ns_to_s(ns) for ns in stamps_ns], dtype=np.float64)
     return BagTimes(times_s, receive_ns, source)
-
-
-def read_bag_message(path: str | Path, topic: str, receive_time_ns: int,
-                     occurrence: int = 0) -> BagMessage:
-    """The ``occurrence``-th message of ``topic`` received at ``receive_time_ns``.
-
-    Raises:
-        InputError: no such message (the bag changed since its times were read).
-    """
-    t = int(receive_time_ns)
-    with closing(iter_bag_messages(path, topic, start_ns=t, stop_ns=t + 1)) as messages:
-        for k, m in enumerate(messages):
-            if k == occurrence:
-                return m
-    raise InputError(path, topic, f"no message #{occurrence} received at {t} ns")
 
 
 def ns_to_s(ns: int) -> float:

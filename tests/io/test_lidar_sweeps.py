@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pypcd4
 import pytest
@@ -228,3 +230,17 @@ def test_bag_times_from_csv_and_bag_errors(tmp_path):
     dup = tmp_path / "dup"
     write_pointcloud_bag(dup, "/points", [2.0, 2.0], clouds)
     _expect(lambda: open_lidar_sweeps(dup), "timestamps", "same time 2.0")
+
+
+def test_bag_source_pickles_and_reopens(tmp_path):
+    clouds = _clouds(2)
+    bag = tmp_path / "b"
+    write_pointcloud_bag(bag, "/points", [1.0, 1.1], clouds)
+    with open_lidar_sweeps(bag) as sweeps:
+        np.testing.assert_array_equal(sweeps.read(0), clouds[0])
+        copy = pickle.loads(pickle.dumps(sweeps))  # the open bag stays behind
+        np.testing.assert_array_equal(copy.read(1), clouds[1])
+        copy.close()
+        sweeps.close()
+        np.testing.assert_array_equal(sweeps.read(1), clouds[1])  # reopened
+    np.testing.assert_array_equal(copy.timestamps_s, [1.0, 1.1])

@@ -13,6 +13,7 @@ from rosbags.typesys import Stores, get_typestore
 from freecap_graph.io.errors import InputError
 from freecap_graph.io.rosbag import (
     POINTCLOUD2,
+    BagTopic,
     bag_times,
     bag_topics,
     check_topic,
@@ -209,3 +210,15 @@ def test_receive_times_apart_from_stamps(tmp_path):
     msgs = list(iter_bag_messages(tmp_path / "b", "/p"))
     assert [m.receive_time_ns for m in msgs] == [2_000_000_000, 2_500_000_000]
     assert [m.header_stamp_ns for m in msgs] == [1_500_000_000, 1_000_000_000]
+
+
+def test_bag_topic_fetches_by_receive_time(tmp_path):
+    clouds = _clouds()
+    write_pointcloud_bag(tmp_path / "b", "/p", [3.0, 2.0], clouds,
+                         receive_times_s=[5.0, 5.0])  # two messages received at once
+    with BagTopic(tmp_path / "b", "/p") as bag:
+        np.testing.assert_array_equal(read_pointcloud2(bag.message_at(5 * 10**9, 1).msg),
+                                      clouds[1])
+        assert bag.message_at(5 * 10**9, 0).header_stamp_ns == 3 * 10**9
+        _expect(lambda: bag.message_at(5 * 10**9, 2), "/p", "no message #2")
+    _expect(lambda: BagTopic(tmp_path / "b", "/q"), "topic", "no topic '/q'")
