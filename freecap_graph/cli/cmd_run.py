@@ -17,9 +17,11 @@ def register(sub) -> None:
                         "about 10 ms per person-frame here)")
     p.add_argument("--oracle", action="store_true",
                    help="use ground-truth camera poses and associations (calibrated upper bound)")
-    p.add_argument("--frontend", choices=("standin", "learned"), default="standin",
+    p.add_argument("--frontend", choices=("standin", "learned"), default=None,
                    help="learned: LiDAR people tracked in the raw scans and posed by the "
-                        "learned LiDAR network (the session's lidar_people are ignored)")
+                        "learned LiDAR network (the session's lidar_people are ignored); "
+                        "default: standin, or learned for a session with raw scans only "
+                        "(an imported recording)")
     p.add_argument("--windows", action="store_true",
                    help="SESSION is a folder of window sessions (w000, w001, ...: "
                         "'freecap simulate --window-s'); solve each, stitch by track id "
@@ -66,17 +68,22 @@ def _run_windows(args, params) -> int:
     from freecap_graph.pipeline.outputs import write_windows_result
     from freecap_graph.pipeline.windows import run_windows
 
-    if args.mode != "offline" or args.oracle or args.uncertainty or args.frontend != "standin":
-        raise InputError(args.session, "--windows", "windows run offline with the stand-in "
-                         "front-end only (no --mode online, --oracle, --uncertainty, --frontend)")
+    if args.mode != "offline" or args.oracle or args.uncertainty:
+        raise InputError(args.session, "--windows", "windows run offline only (no --mode "
+                         "online, --oracle, --uncertainty)")
     from pathlib import Path
 
     dirs = sorted(d for d in Path(args.session).glob("w[0-9][0-9][0-9]") if d.is_dir())
     if not dirs:
         raise InputError(args.session, "windows", "no window folders w000, w001, ... inside")
     log = logging.getLogger("freecap.run")
+    if args.frontend is None:  # a window without LiDAR people (raw scans only): learned
+        first = read_session(dirs[0], load_scans=False)
+        args.frontend = "learned" if first.lidar_people_pending else "standin"
+    raw = args.frontend == "learned"
     with _chunk_map(args) as map_fn:
-        stitched, results = run_windows((read_session(d) for d in dirs), params, map_fn)
+        stitched, results = run_windows((read_session(d, load_scans=raw) for d in dirs),
+                                        params, map_fn, frontend=args.frontend)
     if results:
         log.info("%d windows, %d tracks; MPJPE PS %.1f mm, PST %.1f mm", len(results),
                  len(stitched.tracks), stitched.mpjpe_ps_mm, stitched.mpjpe_pst_mm)
@@ -104,7 +111,12 @@ def run(args) -> int:
         params = dataclasses.replace(params, uncertainty=True)
     from freecap_graph.pipeline.frontends import apply_frontend
 
-    session = read_session(args.session, load_scans=args.frontend != "standin")
+    session = read_session(args.session, load_scans=args.frontend == "learned")
+    if args.frontend is None:
+        args.frontend = "learned" if session.lidar_people_pending else "standin"
+        if session.lidar_people_pending:
+            log.info("%s has raw LiDAR scans only (a recording): --frontend learned",
+                     args.session)
     session = apply_frontend(session, args.frontend)
     if args.oracle and session.ground_truth is None:
         from freecap_graph.io.errors import InputError

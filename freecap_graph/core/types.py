@@ -190,6 +190,15 @@ class LidarPeople:
         """(P, F) bool: the track has an observation in that frame."""
         return np.isfinite(self.keypoints_w[..., 0, 0])
 
+    @staticmethod
+    def empty(timestamps_s: np.ndarray) -> LidarPeople:
+        """No tracks on the frames ``timestamps_s`` (F,)."""
+        F = len(timestamps_s)
+        J = SMPL24.num_joints
+        return LidarPeople(np.asarray(timestamps_s, np.float64), np.zeros(0, np.int64),
+                           np.zeros((0, F, J, 3)), np.zeros((0, F, J)),
+                           np.zeros((0, F, NUM_BODY_POSE_JOINTS, 3)), np.zeros((0, F), np.int64))
+
 
 @dataclass(frozen=True)
 class CameraPeople:
@@ -361,16 +370,65 @@ class GroundTruth:
 
 
 @dataclass(frozen=True)
+class CameraSource:
+    """Where an imported camera's frames came from.
+
+    Attributes:
+        camera_id: the camera.
+        source: the video, image folder or bag it was read from.
+        time_source: how its frame times were read (``"container PTS"``, ``"csv"``...).
+        intrinsics_source: where its intrinsics came from.
+        intrinsics_approximate: True when they were guessed (a field of view), not
+            calibrated: the poses and joints are then less certain than their sigmas say.
+    """
+
+    camera_id: str
+    source: str
+    time_source: str
+    intrinsics_source: str
+    intrinsics_approximate: bool
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    """How a session was imported from a recording (``freecap import``).
+
+    Attributes:
+        manifest: the recording's manifest path.
+        lidar_source: the sweeps' folder or bag; lidar_time_source: how their times were
+            read (``"filename (ms)"``, ``"bag header"``...).
+        level_T: (4, 4) the levelling applied to every sweep: world = level_T @ sensor.
+        cameras: per camera, its source.
+    """
+
+    manifest: str
+    lidar_source: str
+    lidar_time_source: str
+    level_T: np.ndarray
+    cameras: tuple[CameraSource, ...] = ()
+
+    def __post_init__(self) -> None:
+        _check("level_T", self.level_T, (4, 4))
+
+    def camera(self, camera_id: str) -> CameraSource | None:
+        return next((c for c in self.cameras if c.camera_id == camera_id), None)
+
+
+@dataclass(frozen=True)
 class Session:
     """A capture session: one LiDAR, any number of moving cameras.
 
     Attributes:
         name: session name.
         lidar_rate_hz: nominal LiDAR rate.
-        lidar_people: per-person LiDAR front-end outputs.
+        lidar_people: per-person LiDAR front-end outputs (no tracks while
+            ``lidar_people_pending``).
         cameras: camera streams.
         scans: optional raw sweeps.
         ground_truth: optional simulator ground truth.
+        lidar_people_pending: True for a raw recording whose LiDAR people are not computed
+            yet: the learned front-end computes them from ``scans``.
+        recording: how the session was imported, if it was.
     """
 
     name: str
@@ -379,6 +437,12 @@ class Session:
     cameras: tuple[CameraStream, ...]
     scans: LidarScans | None = None
     ground_truth: GroundTruth | None = None
+    lidar_people_pending: bool = False
+    recording: RecordingInfo | None = None
+
+    def __post_init__(self) -> None:
+        if self.lidar_people_pending and self.scans is None:
+            raise ShapeError("lidar_people_pending: a session without LiDAR people needs scans")
 
     @property
     def duration_s(self) -> float:

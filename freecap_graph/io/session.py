@@ -28,10 +28,12 @@ from freecap_graph.core.skeleton import CONVENTIONS
 from freecap_graph.core.types import (
     CameraIntrinsics,
     CameraPeople,
+    CameraSource,
     CameraStream,
     GroundTruth,
     LidarPeople,
     LidarScans,
+    RecordingInfo,
     Session,
     ShapeError,
     SmplParams,
@@ -53,19 +55,24 @@ def write_session(session: Session, out_dir: str | Path) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     lp = session.lidar_people
-    atomic_savez(out / "lidar/people.npz", timestamps_s=lp.timestamps_s, track_ids=lp.track_ids,
-                 keypoints_w=lp.keypoints_w, keypoint_conf=lp.keypoint_conf,
-                 body_pose=lp.body_pose, num_points=lp.num_points)
+    if not session.lidar_people_pending:
+        atomic_savez(out / "lidar/people.npz", timestamps_s=lp.timestamps_s,
+                     track_ids=lp.track_ids, keypoints_w=lp.keypoints_w,
+                     keypoint_conf=lp.keypoint_conf, body_pose=lp.body_pose,
+                     num_points=lp.num_points)
     manifest: dict[str, Any] = {
         "format": FORMAT_NAME,
         "schema_version": SCHEMA_VERSION,
         "name": session.name,
         "units": {"length": "m", "time": "s", "angle": "rad", "image": "px"},
         "world_frame": "lidar",
-        "lidar": {"rate_hz": float(session.lidar_rate_hz), "keypoint_convention": "smpl24",
-                  "people": "lidar/people.npz"},
+        "lidar": {"rate_hz": float(session.lidar_rate_hz), "keypoint_convention": "smpl24"},
         "cameras": [],
     }
+    if not session.lidar_people_pending:
+        manifest["lidar"]["people"] = "lidar/people.npz"
+    if session.recording is not None:
+        manifest["recording"] = _recording_manifest(session.recording)
     if session.scans is not None:
         s = session.scans
         atomic_savez(out / "lidar/scans.npz", timestamps_s=s.timestamps_s, points_w=s.points_w,
@@ -90,6 +97,35 @@ def write_session(session: Session, out_dir: str | Path) -> Path:
         manifest["ground_truth"] = "ground_truth.npz"
     atomic_write_text(out / MANIFEST, yaml.safe_dump(manifest, sort_keys=False))
     return out
+
+
+def _recording_manifest(r: RecordingInfo) -> dict[str, Any]:
+    return {"manifest": r.manifest, "lidar_source": r.lidar_source,
+            "lidar_time_source": r.lidar_time_source, "level_T": r.level_T.tolist(),
+            "cameras": [{"id": c.camera_id, "source": c.source, "time_source": c.time_source,
+                         "intrinsics_source": c.intrinsics_source,
+                         "intrinsics_approximate": bool(c.intrinsics_approximate)}
+                        for c in r.cameras]}
+
+
+def _read_recording(d: Any, mpath: Path) -> RecordingInfo:
+    if not isinstance(d, dict):
+        raise InputError(mpath, "recording", "must be a mapping")
+    try:
+        level_T = np.asarray(d.get("level_T", np.eye(4).tolist()), dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(mpath, "recording.level_T", "must be a 4x4 list of numbers") from None
+    if level_T.shape != (4, 4) or not np.all(np.isfinite(level_T)):
+        raise InputError(mpath, "recording.level_T", f"expected a finite 4x4, got {level_T.shape}")
+    cams = []
+    for i, c in enumerate(d.get("cameras") or []):
+        p = f"recording.cameras[{i}]."
+        cams.append(CameraSource(str(_req(c, "id", mpath, p)), str(c.get("source", "")),
+                                 str(c.get("time_source", "")),
+                                 str(c.get("intrinsics_source", "")),
+                                 bool(c.get("intrinsics_approximate", False))))
+    return RecordingInfo(str(d.get("manifest", "")), str(d.get("lidar_source", "")),
+                         str(d.get("lidar_time_source", "")), level_T, tuple(cams))
 
 
 def _write_ground_truth(gt: GroundTruth, path: Path) -> None:
@@ -230,16 +266,23 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True) -> Session
         raise InputError(mpath, "lidar.keypoint_convention",
                          f"LiDAR keypoints must be smpl24, got {lconv!r}")
     lrate = _rate(lid, mpath, "lidar")
-    ppath = root / _req(lid, "people", mpath, "lidar.")
-    z = _load_npz(ppath, "lidar.people")
-    lp = _wrap(ppath, LidarPeople, z["timestamps_s"], z["track_ids"], z["keypoints_w"],
-               z["keypoint_conf"], z["body_pose"], z["num_points"])
+    pending = not lid.get("people")
+    if pending and not lid.get("scans"):
+        raise InputError(mpath, "lidar", "needs 'people' (LiDAR front-end outputs) or 'scans' "
+                                         "(raw sweeps, for the learned front-end)")
     scans = None
-    if load_scans and lid.get("scans"):
+    if (load_scans or pending) and lid.get("scans"):
         spath = root / lid["scans"]
         s = _load_npz(spath, "lidar.scans")
         scans = _wrap(spath, LidarScans, s["timestamps_s"], s["points_w"], s["offsets"],
                       s["labels"])
+    if pending:  # a raw recording: the learned front-end computes the people from the scans
+        lp = LidarPeople.empty(scans.timestamps_s)
+    else:
+        ppath = root / lid["people"]
+        z = _load_npz(ppath, "lidar.people")
+        lp = _wrap(ppath, LidarPeople, z["timestamps_s"], z["track_ids"], z["keypoints_w"],
+                   z["keypoint_conf"], z["body_pose"], z["num_points"])
     cams = []
     cam_list = m.get("cameras") or []
     if not isinstance(cam_list, list):
@@ -264,7 +307,9 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True) -> Session
     gt = None
     if m.get("ground_truth"):
         gt = _read_ground_truth(root / m["ground_truth"], [c.camera_id for c in cams])
-    return Session(str(m.get("name", root.name)), lrate, lp, tuple(cams), scans, gt)
+    rec = _read_recording(m["recording"], mpath) if m.get("recording") else None
+    return Session(str(m.get("name", root.name)), lrate, lp, tuple(cams), scans, gt,
+                   lidar_people_pending=pending, recording=rec)
 
 
 def _read_ground_truth(path: Path, camera_ids: list[str]) -> GroundTruth:

@@ -54,6 +54,10 @@ def apply_frontend(session: Session, frontend: Frontend = "standin", *,
         InputError: ``learned`` on a session without raw scans.
     """
     if frontend == "standin":
+        if session.lidar_people_pending:
+            raise InputError(session.name, "lidar.people",
+                             "this session has raw LiDAR scans but no LiDAR people (a raw "
+                             "recording): run it with --frontend learned")
         return session
     if frontend != "learned":
         raise ValueError(f"unknown front-end {frontend!r}; known: {FRONTENDS}")
@@ -77,7 +81,7 @@ def apply_frontend(session: Session, frontend: Frontend = "standin", *,
         gt = dataclasses.replace(gt, lidar_track_person=ltp)
     if not lift_cameras:  # keep the session's camera body poses (for comparisons)
         return dataclasses.replace(session, lidar_people=people, scans=tracked.scans,
-                                   ground_truth=gt)
+                                   ground_truth=gt, lidar_people_pending=False)
     from freecap_graph.frontend.camera_lifter import lift_camera_people
 
     cams = tuple(dataclasses.replace(c, people=lift_camera_people(c.people,
@@ -86,4 +90,4 @@ def apply_frontend(session: Session, frontend: Frontend = "standin", *,
     log.info("learned camera lifter: body pose of %d tracks in %d cameras",
              sum(len(c.people.track_ids) for c in cams), len(cams))
     return dataclasses.replace(session, lidar_people=people, scans=tracked.scans,
-                               ground_truth=gt, cameras=cams)
+                               ground_truth=gt, cameras=cams, lidar_people_pending=False)

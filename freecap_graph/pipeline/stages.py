@@ -326,6 +326,10 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
     ``map_fn`` runs the chunks of a long offline session (see ``solve``); ``workers``
     local processes run offline PCM's cameras (forked children, so the session is not
     copied; ``core.forked``)."""
+    if session.lidar_people_pending:
+        raise InputError(session.name, "lidar.people", "no LiDAR people yet (a raw recording): "
+                         "run the learned front-end first (pipeline.frontends.apply_frontend, "
+                         "or 'freecap run --frontend learned')")
     timings = {}
     t0 = time.perf_counter()
     if mode == "online" and not oracle:

@@ -83,12 +83,15 @@ def owned_range(index: int, starts: Sequence[int], stops: Sequence[int]) -> tupl
     return a, b
 
 
-def solve_window(session: Session, params=None, own_s: tuple[float, float] | None = None
-                 ) -> WindowResult:
-    """The offline pipeline (PCM + graph, no SMPL, no further chunking) on one window;
-    with ground truth, errors are summed over LiDAR times in ``own_s`` = [t0, t1)."""
+def solve_window(session: Session, params=None, own_s: tuple[float, float] | None = None,
+                 frontend: str = "standin") -> WindowResult:
+    """The offline pipeline (PCM + graph, no SMPL, no further chunking) on one window,
+    after the LiDAR front-end ``frontend`` (``pipeline.frontends``); with ground truth,
+    errors are summed over LiDAR times in ``own_s`` = [t0, t1)."""
+    from freecap_graph.pipeline.frontends import apply_frontend
     from freecap_graph.pipeline.stages import PipelineParams, run_pipeline
 
+    session = apply_frontend(session, frontend)
     params = dataclasses.replace(params or PipelineParams(), run_smpl=False, chunking=None,
                                  uncertainty=False)
     res = run_pipeline(session, "offline", params)
@@ -203,11 +206,56 @@ def stitch_windows(results: Sequence[WindowResult], rate_hz: float) -> StitchedR
     return StitchedResult(times, tracks, cams, ps, pst, n / n_gt if n_gt else 0.0)
 
 
+def link_window_tracks(results: Sequence[WindowResult], max_dist_m: float = 0.3,
+                       min_shared_frames: int = 3) -> list[WindowResult]:
+    """Give each window's tracks the ids of the same people in the window before.
+
+    Windows whose LiDAR people were tracked each on its own (the learned front-end) number
+    their tracks from scratch, so the same id in two windows is not the same person. Over
+    the frames two consecutive windows share, each pair of tracks is scored by its mean
+    joint distance; a Hungarian assignment keeps the pairs under ``max_dist_m`` (seen
+    together on at least ``min_shared_frames`` frames), and those tracks take the earlier
+    window's id. Every other track gets a new id, unused in any window before.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    out: list[WindowResult] = []
+    next_id = 0
+    for r in results:
+        J = r.joints
+        new_ids = np.full(len(J.track_ids), -1, np.int64)
+        if out:
+            P = out[-1].joints
+            shared, ia, ib = np.intersect1d(np.round(P.timestamps_s, 6),
+                                            np.round(J.timestamps_s, 6), return_indices=True)
+            if len(shared):
+                a, b = P.joints_w[:, ia], J.joints_w[:, ib]            # (Pa, S, 24, 3), (Pb, ...)
+                d = np.linalg.norm(a[:, None] - b[None], axis=-1).mean(-1)   # (Pa, Pb, S)
+                ok = np.isfinite(d)
+                n = ok.sum(-1)
+                cost = np.where(n >= min_shared_frames,
+                                np.where(ok, d, 0.0).sum(-1) / np.maximum(n, 1), np.inf)
+                big = 1e6
+                rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
+                for i, j in zip(rows, cols):
+                    if cost[i, j] <= max_dist_m:
+                        new_ids[j] = P.track_ids[i]
+        for j in np.flatnonzero(new_ids < 0):
+            new_ids[j] = next_id
+            next_id += 1
+        next_id = max(next_id, int(new_ids.max()) + 1 if len(new_ids) else next_id)
+        out.append(dataclasses.replace(r, joints=dataclasses.replace(J, track_ids=new_ids)))
+    return out
+
+
 def run_windows(windows: Iterable[Session], params=None,
                 map_fn: Callable[[Callable, Sequence], Iterable] = map,
-                batch: int = 4) -> tuple[StitchedResult, list[WindowResult]]:
+                batch: int = 4, frontend: str = "standin"
+                ) -> tuple[StitchedResult, list[WindowResult]]:
     """``solve_window`` over ``windows`` through ``map_fn``, ``batch`` windows at a time (so
-    that only that many window sessions are held), then ``stitch_windows``."""
+    that only that many window sessions are held), then ``stitch_windows``. With the
+    learned front-end each window's tracks are re-identified across windows first
+    (``link_window_tracks``); stand-in sessions carry global track ids already."""
     import functools
 
     results: list[WindowResult] = []
@@ -215,7 +263,7 @@ def run_windows(windows: Iterable[Session], params=None,
     rate = None
 
     def flush():
-        fn = functools.partial(_solve_job, params=params)
+        fn = functools.partial(_solve_job, params=params, frontend=frontend)
         results.extend(map_fn(fn, list(pending)))
         pending.clear()
 
@@ -226,8 +274,11 @@ def run_windows(windows: Iterable[Session], params=None,
             flush()
     if pending:
         flush()
+    if frontend != "standin":
+        results = link_window_tracks(results)
     return stitch_windows(results, rate or 10.0), results
 
 
-def _solve_job(job: tuple[Session, tuple[float, float]], params=None) -> WindowResult:
-    return solve_window(job[0], params, job[1])
+def _solve_job(job: tuple[Session, tuple[float, float]], params=None,
+               frontend: str = "standin") -> WindowResult:
+    return solve_window(job[0], params, job[1], frontend)
