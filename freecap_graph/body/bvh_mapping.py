@@ -47,7 +47,7 @@ _LIMB_PARTS = {
 # toe or hand (SMPL's own L_Ankle/L_Foot, L_Wrist/L_Hand; CMU 3dsMax LeftWrist/lhand):
 # these take the candidate nearest their parent rather than the first name that fits.
 _NEAREST_FIRST = ("ankle", "wrist")
-_PELVIS_PARTS = ("Hips", "Hip", "Pelvis", "Root")
+_PELVIS_PARTS = ("Hips", "Hip", "Pelvis")
 _HEAD_PARTS = ("Head",)
 # Spine words whose joint may carry the head as its End Site (a skeleton without Head).
 _HEAD_HOLDER_PARTS = ("Neck", "Neck1", "Neck2", "Spine", "Chest", "UpperChest")
@@ -286,8 +286,9 @@ def _lowest_common(tree: BvhTree, nodes: list[int]) -> int | None:
 
 
 def _pelvis(m: _Matcher) -> int:
-    """The pelvis node: a joint named Hips/Hip/Pelvis/Root, else the lowest joint above
-    every named leg joint of both sides (a root above the hips), else the root."""
+    """The pelvis node: a joint named Hips/Hip/Pelvis, else the lowest joint above every
+    named leg joint of both sides (below a root above the hips), else a joint named Root,
+    else the root."""
     named = m.nodes(None, _PELVIS_PARTS)
     if named:
         return named[0]
@@ -298,7 +299,8 @@ def _pelvis(m: _Matcher) -> int:
         common = _lowest_common(tree, sides[0] + sides[1])
         if common is not None and common not in sides[0] + sides[1]:
             return common
-    return int(np.flatnonzero(tree.parents < 0)[0])
+    named = m.nodes(None, ("Root",))
+    return named[0] if named else int(np.flatnonzero(tree.parents < 0)[0])
 
 
 def _head_end_site(m: _Matcher, pelvis: int) -> int:
