@@ -31,11 +31,21 @@ def register(sub) -> None:
     bench_graph.register_graph(bench_sub)
     bench_graph.register_online(bench_sub)
     bench_graph.register_offline_time(bench_sub)
-    from freecap_graph.bench.batch import register_bench_batch
     from freecap_graph.bench.smpl import register_bench_smpl
 
     register_bench_smpl(bench_sub)
-    register_bench_batch(bench_sub)
+    # bench.batch imports the graph (gtsam) at module level: an environment without it
+    # (e.g. a detector-only venv) still starts, and `bench batch` says what is missing.
+    try:
+        from freecap_graph.bench.batch import register_bench_batch
+    except ModuleNotFoundError as e:
+        from freecap_graph.cli.main import add_unavailable, is_third_party_missing
+
+        if not is_third_party_missing(e):
+            raise
+        add_unavailable(bench_sub, "batch", e.name)
+    else:
+        register_bench_batch(bench_sub)
 
 
 def _register_pcm(bench_sub) -> None:

@@ -4,6 +4,11 @@ Each subcommand lives in its own module under ``freecap_graph/cli/`` and exposes
 ``register(subparsers)``; its handler returns an exit code. User mistakes
 (``InputError``, missing files) print one line to stderr and exit with code 2: never a
 traceback.
+
+A command module imports its stage inside its handler, so that ``freecap`` starts in any
+environment that has the package (``--help`` must not load the graph). A command whose
+module still cannot be imported because a third-party package is missing (e.g. gtsam) is
+listed as unavailable and, when run, says which package is missing (exit 2).
 """
 
 from __future__ import annotations
@@ -38,9 +43,34 @@ def build_parser() -> argparse.ArgumentParser:
         except ModuleNotFoundError as e:
             if e.name == f"freecap_graph.cli.cmd_{name}":
                 continue
-            raise
+            if not is_third_party_missing(e):
+                raise
+            add_unavailable(sub, name, e.name)
+            continue
         mod.register(sub)
     return parser
+
+
+def is_third_party_missing(error: ModuleNotFoundError) -> bool:
+    """True when ``error`` is a missing (or blocked) package outside freecap_graph."""
+    return bool(error.name) and error.name.split(".")[0] not in ("freecap_graph", "learned")
+
+
+def add_unavailable(sub, name: str, missing_module: str) -> None:
+    """Register ``name`` as a (sub)command that cannot run here: it exits with code 2 and
+    names the missing package."""
+    # No option prefix: every argument (even --help) lands in ``rest`` and the handler runs.
+    p = sub.add_parser(name, help=f"(unavailable here: needs {missing_module})",
+                       add_help=False, prefix_chars="\0")
+    p.add_argument("rest", nargs="*")
+
+    def unavailable(args) -> int:
+        print(f"{p.prog}: error: needs the Python package '{missing_module}', which "
+              f"cannot be imported in this environment ({sys.executable}); run it from the "
+              "project's main venv (`make setup`)", file=sys.stderr)
+        return EXIT_USAGE
+
+    p.set_defaults(func=unavailable)
 
 
 def main(argv: list[str] | None = None) -> int:
