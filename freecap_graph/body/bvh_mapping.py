@@ -365,8 +365,11 @@ def map_joints(tree: BvhTree, source: str | os.PathLike,
             m.pick("head", None, _HEAD_PARTS, pelvis, True,
                    ", or an End Site of " + "/".join(_HEAD_HOLDER_PARTS))
     if m.missing:
+        spare = [tree.names[j] for j in range(tree.num_joints) if j not in m.used]
+        shown = ", ".join(spare[:30]) + (", ..." if len(spare) > 30 else "")
         raise InputError(source, "HIERARCHY", "cannot map BVH joints to SMPL-24: "
-                         + "; ".join(m.missing) + f" ({_NAME_RULES})")
+                         + "; ".join(m.missing) + f"; joints not matched by name: {shown}"
+                         + f" ({_NAME_RULES})")
     _map_from_tree(m, pelvis)
     return src
 

@@ -272,6 +272,7 @@ def test_unmapped_joints_are_named_with_what_they_tried(model, tmp_path):
     assert "left_knee (tried LeftLeg, LeftKnee, LeftShin, LeftLowerLeg" in msg
     assert "right_knee (tried RightLeg" in msg
     assert "--joint-map" in msg
+    assert "joints not matched by name: " in msg and "Knie_L" in msg and "Knie_R" in msg
     # the joints that did map are not listed (the head is the Neck's End Site)
     assert "left_hip" not in msg and "head" not in msg and "ankle" not in msg
 

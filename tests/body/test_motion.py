@@ -476,7 +476,7 @@ def test_retarget_cmu_layout_with_arms_down_rest_pose(model, source_motion, tmp_
     path = tmp_path / "cmu_mb.bvh"
     write_bvh(path, bvh, decimals=8)
     res = retarget_bvh(path, model=model, fps=60.0)
-    assert res.unit_m == CMU_UNIT_M
+    assert res.unit_m == CMU_UNIT_M and res.unit_name == "CMU"
     assert res.body_scale == pytest.approx(1 / 0.7, rel=0.02)
     assert res.source_joints[J["left_shoulder"]] == "LeftArm"
     assert res.source_joints[J["left_collar"]] is None  # zero-length clavicle root
@@ -504,7 +504,7 @@ def test_retarget_metre_units_are_detected(model, source_motion, tmp_path):
     write_bvh(path, _make_bvh(model, _SMPL_LIKE, source_motion, np.zeros((1, 24, 3)), 1.0),
               decimals=8)
     res = retarget_bvh(path, model=model)
-    assert res.unit_m == 1.0 and res.joint_error_m < 1e-4
+    assert res.unit_m == 1.0 and res.unit_name == "m" and res.joint_error_m < 1e-4
 
 
 def test_retarget_cmu_3dsmax_names(model, source_motion, tmp_path):
