@@ -9,7 +9,9 @@ RESULT_DIR/
   cameras/<id>_all.npz             every camera frame: timestamps_s (camera clock), wTc, valid
   associations.json                per camera: LiDAR track <-> camera track, cost, confidence
   uncertainty.npz                  per-joint marginal sigma (m), when computed
-  report.json / report.md          metrics (when the session has ground truth) and timings
+  report.json / report.md          metrics (when the session has ground truth), timings, each
+                                   camera's path check (``camera_paths``) and ``warnings``
+                                   (``evaluation.plausibility``; no ground truth needed)
   result.json                      manifest of the above; written last (a run is complete
                                    only when it exists)
 """
@@ -22,6 +24,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from freecap_graph.core.types import CameraTrajectory
+from freecap_graph.evaluation.plausibility import PlausibilityParams, cameras_plausibility
 from freecap_graph.io.atomic import atomic_savez, atomic_write_text
 from freecap_graph.io.jsonio import to_jsonable
 from freecap_graph.pipeline.stages import PipelineResult
@@ -51,8 +55,19 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 0], T
 
 
+def camera_path_report(trajectories: dict[str, CameraTrajectory],
+                       params: PlausibilityParams = PlausibilityParams()) -> dict:
+    """The report's ``camera_paths`` (camera id -> path length, peak speed, height range,
+    ...) and ``warnings`` (one line per implausible camera path; empty when all look
+    plausible)."""
+    checks = cameras_plausibility(trajectories, params)
+    return {"camera_paths": {c.camera_id: c.as_dict() for c in checks},
+            "warnings": [f"camera {c.camera_id}: {w}" for c in checks for w in c.warnings]}
+
+
 def write_result(result: PipelineResult, session, out_dir: str | Path,
-                 report: dict | None = None) -> Path:
+                 report: dict | None = None,
+                 plausibility: PlausibilityParams = PlausibilityParams()) -> Path:
     smpl_fits, uncertainty = result.smpl, result.uncertainty
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -95,7 +110,8 @@ def write_result(result: PipelineResult, session, out_dir: str | Path,
         atomic_savez(out / "latency.npz", latency_ms=result.latency_ms)
         files.append("latency.npz")
     rep = {"session": session.name, "mode": result.mode, "timings_s": result.timings_s,
-           "graph_stats": to_jsonable(result.graph_stats)}
+           "graph_stats": to_jsonable(result.graph_stats),
+           **camera_path_report(result.camera_trajectories, plausibility)}
     if report:
         rep["metrics"] = report
     atomic_write_text(out / "report.json", json.dumps(to_jsonable(rep), indent=2))
@@ -111,6 +127,8 @@ def write_result(result: PipelineResult, session, out_dir: str | Path,
 
 def report_markdown(rep: dict) -> str:
     lines = [f"# freecap-graph report: {rep['session']} ({rep['mode']})", ""]
+    if rep.get("warnings"):
+        lines += ["## Warnings", ""] + [f"- {w}" for w in rep["warnings"]] + [""]
     m = rep.get("metrics")
     if m:
         j = m.get("joints", {})
@@ -126,10 +144,25 @@ def report_markdown(rep: dict) -> str:
             for cid, c in cams.items():
                 lines.append(f"| {cid} | {c['trans_median_cm']:.1f} | {c['rot_median_deg']:.2f} | "
                              f"{c['valid_fraction']:.0%} |")
+    paths = rep.get("camera_paths")
+    if paths:
+        lines += ["", "## Camera paths (no ground truth needed)", "",
+                  "| camera | path (m) | peak speed (m/s) | height (m) | turns (deg) | plausible |",
+                  "|---|---|---|---|---|---|"]
+        for cid, c in paths.items():
+            lines.append(_camera_path_row(cid, c))
     lines += ["", "## Timings", "", "| stage | seconds |", "|---|---|"]
     for k, v in rep.get("timings_s", {}).items():
         lines.append(f"| {k} | {v:.2f} |")
     return "\n".join(lines) + "\n"
+
+
+def _camera_path_row(cid: str, c: dict) -> str:
+    def f(v, fmt):
+        return "-" if v is None or v != v else format(v, fmt)
+    return (f"| {cid} | {f(c['path_length_m'], '.1f')} | {f(c['peak_speed_mps'], '.1f')} | "
+            f"{f(c['height_min_m'], '.2f')}-{f(c['height_max_m'], '.2f')} | "
+            f"{f(c['turn_max_deg'], '.0f')} | {'yes' if c['plausible'] else 'NO'} |")
 
 
 def write_windows_result(stitched, results, out_dir: str | Path, name: str = "windows") -> Path:
@@ -159,7 +192,8 @@ def write_windows_result(stitched, results, out_dir: str | Path, name: str = "wi
     rep = {"session": name, "mode": "offline, windows", "windows": len(results),
            "window_names": [r.name for r in results], "timings_s": totals,
            "window_timings_s": [r.timings_s for r in results],
-           "graph_stats": {"tracks": len(stitched.tracks)}}
+           "graph_stats": {"tracks": len(stitched.tracks)},
+           **camera_path_report(stitched.cameras)}
     if np.isfinite(stitched.mpjpe_ps_mm):
         rep["metrics"] = {"joints": {"mpjpe_ps_mm": stitched.mpjpe_ps_mm,
                                      "mpjpe_pst_mm": stitched.mpjpe_pst_mm,
