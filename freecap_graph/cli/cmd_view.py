@@ -4,7 +4,8 @@ Writes a rerun recording (``recording.rrd``: open it with ``rerun recording.rrd`
 figures readable without any viewer (``freecap_graph.viz.view`` lists them). The output
 folder defaults to ``RESULT_DIR/view``. With ``--session`` the recording also holds the
 point clouds, 2D detections, camera frustums and ground truth, and the reprojection and
-error figures are drawn.
+error figures are drawn. Prints the files, then one path check line per camera (path
+length, peak speed, height range; ``freecap_graph.evaluation.plausibility``).
 """
 
 from __future__ import annotations
@@ -49,4 +50,6 @@ def run(args) -> int:
         print(summary.rrd)
     for f in summary.figures:
         print(f)
+    for c in summary.cameras:
+        print(c.line())
     return 0

@@ -9,6 +9,8 @@ is grey and dashed.
 from __future__ import annotations
 
 import io
+import textwrap
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -61,29 +63,48 @@ def save_png(fig: Figure, path: str | Path) -> Path:
 
 # --- top-down trajectories ------------------------------------------------------------------
 
+CAMERA_MARKERS = ("^", "v", "D", "P", "X", "*")
+WARNING_COLOR = "#b00020"
+_NOTE_WRAP_CHARS = 120
+
+
 def topdown_figure(people: list[tuple[int, np.ndarray]],
                    cameras: list[tuple[str, np.ndarray]],
                    gt_people: list[tuple[int, np.ndarray]] = (),
                    gt_cameras: list[tuple[str, np.ndarray]] = (),
-                   size_px: tuple[int, int] = (1000, 1000)) -> Figure:
+                   size_px: tuple[int, int] = (1000, 1000),
+                   camera_notes: Sequence[tuple[str, bool]] = ()) -> Figure:
     """Trajectories seen from above (world x, y; z is up).
+
+    Estimated tracks are solid in their colours (o start, square end), estimated cameras
+    black with one start marker each and their viewing direction (camera z axis) drawn at
+    a few frames; ground truth is grey, dashed for people and dotted for cameras. The
+    legend sits to the right of the plot, the camera notes under it.
 
     Args:
         people: (track id, (K, 3) pelvis positions, NaN where unknown) per track.
-        cameras: (camera id, (F, 4, 4) wTc at valid frames) per camera; the viewing
-            direction (camera z axis) is drawn at a few frames.
+        cameras: (camera id, (F, 4, 4) wTc at valid frames) per camera.
         gt_people: (person id, (K, 3)) true pelvis paths.
         gt_cameras: (camera id, (F, 4, 4)) true poses.
         size_px: PNG size.
+        camera_notes: (line, is_warning) under the plot, e.g. each camera's path check
+            (``evaluation.plausibility.CameraPlausibility.line``); warnings in red.
     """
     fig = pixel_figure(*size_px)
-    ax = fig.add_axes([0.08, 0.07, 0.88, 0.86])
+    rows = sum(len(textwrap.wrap(t, _NOTE_WRAP_CHARS)) or 1 for t, _ in camera_notes)
+    bottom = 0.07 + 0.018 * rows
+    ax = fig.add_axes([0.08, bottom, 0.70, 0.93 - bottom])
     for pid, path in gt_people:
-        ax.plot(path[:, 0], path[:, 1], ls="--", lw=1.0, color=GT_COLOR)
+        ax.plot(path[:, 0], path[:, 1], ls="--", lw=1.2, color=GT_COLOR)
+        ok = np.flatnonzero(np.isfinite(path).all(-1))
+        if ok.size:
+            ax.plot(*path[ok[0], :2], "o", mfc="none", mec=GT_COLOR, ms=9)
     for cid, T in gt_cameras:
-        ax.plot(T[:, 0, 3], T[:, 1, 3], ls=":", lw=1.8, color=GT_COLOR)
-    if gt_people or gt_cameras:
-        ax.plot([], [], ls="--", color=GT_COLOR, label="ground truth")
+        ax.plot(T[:, 0, 3], T[:, 1, 3], ls=":", lw=2.2, color=GT_COLOR)
+    if gt_people:
+        ax.plot([], [], ls="--", color=GT_COLOR, label="true people")
+    if gt_cameras:
+        ax.plot([], [], ls=":", lw=2.2, color=GT_COLOR, label="true cameras")
     for i, (tid, path) in enumerate(people):
         c = track_color(i)
         ax.plot(path[:, 0], path[:, 1], "-", lw=2.0, color=c, label=f"track {tid}")
@@ -95,23 +116,32 @@ def topdown_figure(people: list[tuple[int, np.ndarray]],
     for k, (cid, T) in enumerate(cameras):
         if not len(T):
             continue
+        mk = CAMERA_MARKERS[k % len(CAMERA_MARKERS)]
         ax.plot(T[:, 0, 3], T[:, 1, 3], "-", lw=1.5, color="k", alpha=0.8)
-        ax.plot(T[0, 0, 3], T[0, 1, 3], "^", color="k", ms=8)
-        ax.annotate(cid, T[0, :2, 3], textcoords="offset points", xytext=(6, 6), fontsize=10)
+        ax.plot(T[0, 0, 3], T[0, 1, 3], mk, color="k", ms=9, label=f"camera {cid} (start)")
+        ax.annotate(cid, T[0, :2, 3], textcoords="offset points", xytext=(-8, -16),
+                    ha="right", fontsize=10, fontweight="bold",
+                    bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none", "pad": 1})
         idx = np.unique(np.linspace(0, len(T) - 1, min(len(T), 6)).round().astype(int))
         d = T[idx, :2, 2]
         n = np.linalg.norm(d, axis=-1, keepdims=True)
-        d = np.where(n > 1e-9, d / np.maximum(n, 1e-9), 0.0) * 0.08 * span
+        d = np.where(n > 1e-9, d / np.maximum(n, 1e-9), 0.0) * 0.06 * span
         ax.quiver(T[idx, 0, 3], T[idx, 1, 3], d[:, 0], d[:, 1], angles="xy",
-                  scale_units="xy", scale=1.0, color="k", width=0.003)
+                  scale_units="xy", scale=1.0, color="k", width=0.0025)
     if cameras:
-        ax.plot([], [], "-^", color="k", label="cameras (start, view dir.)")
+        ax.plot([], [], "-", color="k", label="camera paths, arrows:\nviewing direction")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title("Top-down trajectories (world frame, z up); o start, square end")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=9)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=9, borderaxespad=0.0)
+    y = bottom - 0.055
+    for text, warn in camera_notes:
+        for line in textwrap.wrap(text, _NOTE_WRAP_CHARS) or [""]:
+            fig.text(0.02, y, line, fontsize=9, family="monospace", va="top",
+                     color=WARNING_COLOR if warn else "k")
+            y -= 0.018
     return fig
 
 
@@ -126,7 +156,8 @@ def _span(people, cameras) -> float:
 
 def reprojection_figure(frame: ReprojectionFrame, convention: Skeleton, width_px: int,
                         height_px: int, background: np.ndarray | None = None,
-                        track_index: dict[int, int] | None = None) -> Figure:
+                        track_index: dict[int, int] | None = None,
+                        frame_bgr: np.ndarray | None = None) -> Figure:
     """Detected keypoints vs projected estimated joints on one frame, ``width_px x height_px``.
 
     Detections: dots and limbs, coloured by the LiDAR track they are associated with (grey
@@ -136,9 +167,16 @@ def reprojection_figure(frame: ReprojectionFrame, convention: Skeleton, width_px
     Args:
         background: (H, W, 3) RGB image (uint8 or float in [0, 1]), or None for a white canvas.
         track_index: LiDAR track id -> colour index (defaults to the frame's order).
+        frame_bgr: the camera's video frame, (h, w, 3) uint8 BGR as OpenCV and PyAV's
+            ``bgr24`` decode it, drawn under the overlays (resized to ``width_px x
+            height_px`` if its size differs); give this or ``background``, not both.
     """
     from freecap_graph.core.skeleton import mapping_to_smpl
 
+    if frame_bgr is not None:
+        if background is not None:
+            raise ValueError("give background (RGB) or frame_bgr, not both")
+        background = bgr_to_rgb(frame_bgr, width_px, height_px)
     fig = pixel_figure(width_px, height_px)
     ax = fig.add_axes([0, 0, 1, 1])
     if background is not None:
@@ -179,13 +217,38 @@ def reprojection_figure(frame: ReprojectionFrame, convention: Skeleton, width_px
                 if conf[s] and np.isfinite(pj[d]).all():
                     ax.plot([kp[s, 0], pj[d, 0]], [kp[s, 1], pj[d, 1]], "-", color="k",
                             lw=0.8 * lw)
-    text = [f"{frame.camera_id} frame {frame.frame}  t = {frame.time_s:.3f} s",
-            "o detections   x projected estimate"]
-    text += [f"track {lt}: {r:.1f} px" for lt, r in sorted(frame.residual_px.items())]
+    text = [f"{frame.camera_id} frame {frame.frame}  t = {frame.time_s:.3f} s"
+            + ("" if background is not None else "  (no video frame)"),
+            "o detections   x projected estimate   - residual",
+            "mean residual of the associated tracks:"]
+    text += [f"  track {lt}: {r:.1f} px" for lt, r in sorted(frame.residual_px.items())
+             if r == r]
+    unseen = [str(lt) for lt, r in sorted(frame.residual_px.items()) if r != r]
+    if unseen:
+        text += textwrap.wrap("  not detected here: tracks " + ", ".join(unseen), 48,
+                              subsequent_indent="    ")
     ax.text(0.01 * width_px, 0.02 * height_px, "\n".join(text), va="top", ha="left",
             fontsize=max(6, min(12, width_px / 80)), family="monospace",
             bbox={"facecolor": "white", "alpha": 0.7, "edgecolor": "none"})
     return fig
+
+
+def bgr_to_rgb(image_bgr: np.ndarray, width_px: int, height_px: int) -> np.ndarray:
+    """(h, w, 3) uint8 BGR -> (height_px, width_px, 3) uint8 RGB (area-resized if needed).
+
+    Raises:
+        ValueError: not an (h, w, 3) image.
+    """
+    import cv2
+
+    img = np.asarray(image_bgr)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"frame_bgr: expected an (h, w, 3) image, got shape {img.shape}")
+    if img.dtype != np.uint8:
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    if img.shape[:2] != (height_px, width_px):
+        img = cv2.resize(img, (width_px, height_px), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(img[..., ::-1])
 
 
 def _rect(w: int, h: int):

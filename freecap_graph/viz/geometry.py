@@ -224,9 +224,10 @@ class ReprojectionFrame:
         projected_px: (P, 24, 2) estimated SMPL joints projected with the estimated pose;
             NaN where the joint is unknown at that time or behind the camera.
         pairs: ((lidar_track, camera_track), ...) associations of this camera.
-        residual_px: lidar track -> mean distance (px) between the associated track's
-            confident keypoints and the projections of the SMPL joints they map to (NaN if
-            none is comparable).
+        residual_px: lidar track -> mean distance (px) between its associated tracks'
+            confident keypoints and the projections of the SMPL joints they map to, over
+            every camera track it is paired with (NaN if none is comparable: not detected
+            in this frame).
     """
 
     camera_id: str
@@ -261,15 +262,16 @@ def reprojection_frame(camera_id: str, frame: int, time_s: float, wTc: np.ndarra
     src, dst = mapping_to_smpl(convention)
     lidar_row = {int(t): p for p, t in enumerate(lidar_track_ids)}
     cam_row = {int(t): m for m, t in enumerate(camera_track_ids)}
-    residual = {}
-    for lt, ct in pairs:
+    dists: dict[int, list[np.ndarray]] = {}
+    for lt, ct in pairs:  # a LiDAR track may pair with several camera tracks over time
         if lt not in lidar_row or ct not in cam_row:
             continue
         kp = keypoints_px[cam_row[ct], src]
         pj = proj[lidar_row[lt], dst]
         ok = (kp[:, 2] > 0) & np.isfinite(kp[:, :2]).all(-1) & np.isfinite(pj).all(-1)
-        residual[int(lt)] = float(np.linalg.norm(kp[ok, :2] - pj[ok], axis=-1).mean()) \
-            if ok.any() else float("nan")
+        dists.setdefault(int(lt), []).append(np.linalg.norm(kp[ok, :2] - pj[ok], axis=-1))
+    residual = {lt: float(np.concatenate(d).mean()) if sum(map(len, d)) else float("nan")
+                for lt, d in dists.items()}
     return ReprojectionFrame(camera_id, int(frame), float(time_s), np.asarray(camera_track_ids),
                              keypoints_px, np.asarray(lidar_track_ids), proj, tuple(pairs),
                              residual)

@@ -3,7 +3,9 @@
 Output folder::
 
     recording.rrd                          rerun recording (``freecap_graph.viz.recording``)
-    topdown.png                            1000 x 1000 px: people and camera trajectories
+    topdown.png                            1000 x 1000 px: people and camera trajectories,
+                                           ground truth (with a session that has it),
+                                           one path check line per camera
     reprojection_<camera>_<frame>.png      image-sized (width x height of the camera): detected
                                            keypoints vs projected estimated joints on a few
                                            frames; over the session's rendered frame where
@@ -24,6 +26,11 @@ import numpy as np
 
 from freecap_graph.core.skeleton import get_convention
 from freecap_graph.core.types import Session
+from freecap_graph.evaluation.plausibility import (
+    CameraPlausibility,
+    PlausibilityParams,
+    camera_plausibility,
+)
 from freecap_graph.export.result import RunResult
 from freecap_graph.viz.figures import errors_figure, reprojection_figure, save_png, topdown_figure
 from freecap_graph.viz.geometry import (
@@ -50,12 +57,15 @@ class ViewSummary:
         rrd: the recording, or None when not asked for.
         figures: PNG files, in order.
         notes: one line per figure left out, with the reason.
+        cameras: each camera's path check (``line()`` gives its plausibility line), in the
+            result's order.
     """
 
     out_dir: Path
     rrd: Path | None
     figures: tuple[Path, ...]
     notes: tuple[str, ...]
+    cameras: tuple[CameraPlausibility, ...] = ()
 
 
 def rendered_frames(session_dir: str | Path | None, camera_ids) -> dict[str, dict[int, Path]]:
@@ -91,21 +101,19 @@ def choose_frames(valid: np.ndarray, preferred: set[int], n: int) -> list[int]:
     return sorted(picks)
 
 
-def _background(path: Path | None, width_px: int, height_px: int) -> np.ndarray | None:
+def _read_bgr(path: Path | None) -> np.ndarray | None:
     if path is None:
         return None
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         logger.warning("%s: not a readable image; drawing on a blank canvas", path)
-        return None
-    if img.shape[:2] != (height_px, width_px):
-        img = cv2.resize(img, (width_px, height_px), interpolation=cv2.INTER_AREA)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
 
 
 def write_view(result: RunResult, out_dir: str | Path, session: Session | None = None,
                session_dir: str | Path | None = None, *, rrd: bool = True,
-               frames_per_camera: int = DEFAULT_FRAMES_PER_CAMERA) -> ViewSummary:
+               frames_per_camera: int = DEFAULT_FRAMES_PER_CAMERA,
+               plausibility: PlausibilityParams = PlausibilityParams()) -> ViewSummary:
     """Write the recording and the figures of ``result`` into ``out_dir`` (created).
 
     Args:
@@ -115,6 +123,8 @@ def write_view(result: RunResult, out_dir: str | Path, session: Session | None =
         session_dir: its folder, to find rendered frames.
         rrd: also write ``recording.rrd``.
         frames_per_camera: reprojection figures per camera.
+        plausibility: thresholds of the camera path checks printed under the top-down
+            figure.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -136,8 +146,13 @@ def write_view(result: RunResult, out_dir: str | Path, session: Session | None =
     gt_people = [(int(pid), gt.joints_w[g, :, 0]) for g, pid in enumerate(gt.person_ids)] \
         if gt is not None else []
     gt_cams = [(cid, T) for cid, T in gt.camera_wTc.items()] if gt is not None else []
-    figures.append(save_png(topdown_figure(people, cams, gt_people, gt_cams, TOPDOWN_SIZE_PX),
-                            out / "topdown.png"))
+    checks = tuple(camera_plausibility(c.camera_id, c.trajectory, plausibility)
+                   for c in result.cameras)
+    lines = [(c.line(), not c.plausible) for c in checks]
+    if gt is None:
+        lines.append(("no ground truth drawn (no session with ground truth given)", False))
+    figures.append(save_png(topdown_figure(people, cams, gt_people, gt_cams, TOPDOWN_SIZE_PX,
+                                           lines), out / "topdown.png"))
 
     if session is None:
         notes.append("no session: no reprojection or error figures (pass --session)")
@@ -159,7 +174,7 @@ def write_view(result: RunResult, out_dir: str | Path, session: Session | None =
             figures.append(save_png(fig, out / "errors.png"))
     for n in notes:
         logger.info("%s", n)
-    return ViewSummary(out, rrd_path, tuple(figures), tuple(notes))
+    return ViewSummary(out, rrd_path, tuple(figures), tuple(notes), checks)
 
 
 def _reprojection_figures(result: RunResult, session: Session, rendered, out: Path,
@@ -192,7 +207,8 @@ def _reprojection_figures(result: RunResult, session: Session, rendered, out: Pa
             fr = reprojection_frame(cam.camera_id, i, t, tr.wTc[i], k, stream.people.track_ids,
                                     stream.people.keypoints_px[:, det[i]], conv, lidar_ids,
                                     joints, pairs)
-            bg = _background(rendered.get(cam.camera_id, {}).get(i), k.width_px, k.height_px)
-            fig = reprojection_figure(fr, conv, k.width_px, k.height_px, bg, track_index)
+            bgr = _read_bgr(rendered.get(cam.camera_id, {}).get(i))
+            fig = reprojection_figure(fr, conv, k.width_px, k.height_px, None, track_index,
+                                      frame_bgr=bgr)
             files.append(save_png(fig, out / f"reprojection_{cam.camera_id}_{i:06d}.png"))
     return files

@@ -12,7 +12,12 @@ from freecap_graph.body.model import load_body_model
 from freecap_graph.cli.main import main
 from freecap_graph.core.skeleton import COCO17
 from freecap_graph.export.result import read_result
-from freecap_graph.viz.figures import pixel_figure, save_png
+from freecap_graph.viz.figures import (
+    pixel_figure,
+    reprojection_figure,
+    save_png,
+    topdown_figure,
+)
 from freecap_graph.viz.geometry import (
     camera_error_series,
     interpolate_joints,
@@ -124,11 +129,15 @@ def test_pngs_have_their_pixel_sizes_and_content(dirs):
     assert blank.std() > 0.01  # something is drawn
 
 
-def test_without_session_only_recording_and_topdown(dirs, tmp_path):
+def test_without_session_only_recording_and_topdown(dirs, tmp_path, capsys):
     res, _, _ = dirs
     rc = main(["-q", "view", str(res), "--out", str(tmp_path)])
     assert rc == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["recording.rrd", "topdown.png"]
+    printed = capsys.readouterr().out.splitlines()
+    for cid in CAMERA_IDS:  # one path check line per camera, after the files
+        line = next(x for x in printed if x.startswith(f"{cid}: path "))
+        assert "m/s, height " in line and line.endswith("; plausible")
 
 
 def test_view_of_an_incomplete_result_exits_2(tmp_path, capsys):
@@ -195,3 +204,61 @@ def test_choose_frames_prefers_rendered_and_valid():
     valid = np.array([False] + [True] * 9)
     assert choose_frames(valid, {0, 4}, 3) == [1, 4, 9]
     assert choose_frames(np.zeros(5, bool), set(), 3) == []
+
+
+def _frame(scene, pairs, keypoints_px=None):
+    cam = scene.session.cameras[0]
+    f = 10
+    t = scene.camera_t_s[cam.camera_id][f] + TIME_OFFSETS_S[cam.camera_id]
+    joints = np.stack([interpolate_joints(scene.lidar_t_s, scene.joints_w[p],
+                                          np.ones(len(scene.lidar_t_s), bool), [t])[0]
+                       for p in range(len(TRACK_IDS))])
+    kp = cam.people.keypoints_px[:, f] if keypoints_px is None else keypoints_px
+    return cam, reprojection_frame(cam.camera_id, f, t, scene.camera_wTc[cam.camera_id][f],
+                                   cam.intrinsics, cam.people.track_ids, kp, COCO17,
+                                   np.asarray(TRACK_IDS), joints, pairs)
+
+
+def test_residual_pools_every_camera_track_of_a_lidar_track(scene):
+    """A LiDAR track paired with two camera tracks, only one detected in this frame: the
+    residual comes from the detected one (not NaN because the other is absent)."""
+    cam, _ = _frame(scene, ())
+    kp = cam.people.keypoints_px[:, 10].copy()
+    kp[1, :, 2] = 0.0  # camera track 8 not detected here
+    _, fr = _frame(scene, ((3, 7), (3, 8)), kp)
+    assert fr.residual_px[3] < 1e-6
+    _, gone = _frame(scene, ((3, 8),), kp)
+    assert np.isnan(gone.residual_px[3])
+
+
+def test_reprojection_figure_draws_a_bgr_video_frame(scene, tmp_path):
+    cam, fr = _frame(scene, ((3, 7), (5, 8)))
+    w, h = cam.intrinsics.width_px, cam.intrinsics.height_px
+    blue_bgr = np.zeros((h // 2, w // 2, 3), np.uint8)  # another size: resized
+    blue_bgr[..., 0] = 255
+    fig = reprojection_figure(fr, COCO17, w, h, frame_bgr=blue_bgr)
+    img = mpimg.imread(save_png(fig, tmp_path / "bgr.png"))[..., :3]
+    assert img.shape[:2] == (h, w)
+    np.testing.assert_allclose(img[-3, -3], [0.0, 0.0, 1.0], atol=0.02)  # RGB blue
+    with pytest.raises(ValueError, match="not both"):
+        reprojection_figure(fr, COCO17, w, h, np.zeros((h, w, 3)), frame_bgr=blue_bgr)
+    with pytest.raises(ValueError, match=r"\(h, w, 3\)"):
+        reprojection_figure(fr, COCO17, w, h, frame_bgr=np.zeros((h, w)))
+
+
+def _red_px(path) -> int:
+    img = mpimg.imread(path)[..., :3]
+    return int(((img[..., 0] > 0.55) & (img[..., 1] < 0.2) & (img[..., 2] < 0.3)).sum())
+
+
+def test_topdown_draws_camera_notes_and_warnings_in_red(tmp_path):
+    T = np.tile(np.eye(4), (4, 1, 1))
+    T[:, 0, 3] = np.arange(4.0)
+    cams = [("cam0", T)]
+    people = [(0, np.stack([np.arange(4.0), np.ones(4), np.zeros(4)], -1))]
+    ok = save_png(topdown_figure(people, cams, camera_notes=[("cam0: fine", False)]),
+                  tmp_path / "ok.png")
+    bad = save_png(topdown_figure(people, cams, camera_notes=[("cam0: IMPLAUSIBLE x", True)]),
+                   tmp_path / "bad.png")
+    assert mpimg.imread(bad).shape[:2] == (1000, 1000)
+    assert _red_px(ok) == 0 and _red_px(bad) > 20
