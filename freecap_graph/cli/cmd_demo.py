@@ -1,12 +1,24 @@
 """``freecap demo``: the main job. Simulates a humanm3_like scene (6 people, 2 moving
 cameras, 20 s), runs the pipeline offline and online, evaluates, and prints a table that
-compares LiDAR-only, offline, online and the calibrated oracle. Writes ./demo_out/."""
+compares LiDAR-only, offline, online and the calibrated oracle. Writes ./demo_out/::
+
+    summary.md / summary.json        the table (and its timings)
+    session/                         the simulated session (with ground truth)
+    offline/ online/ oracle/         the three result folders (``freecap run`` layout)
+    bvh/track_<id>.bvh               the offline result, one BVH per person
+    view/                            the offline result seen: topdown.png (with ground
+                                     truth), reprojection_<camera>_<frame>.png, errors.png
+                                     and recording.rrd (``rerun demo_out/view/recording.rrd``)
+
+and ends by printing where to look.
+"""
 
 from __future__ import annotations
 
 import json
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 
@@ -42,7 +54,7 @@ def run(args) -> int:
     out = Path(args.out)
     t_all = time.perf_counter()
     quiet = logging.getLogger().level > logging.INFO
-    steps = tqdm(total=6, desc="demo", unit="stage", disable=quiet)
+    steps = tqdm(total=7, desc="demo", unit="stage", disable=quiet)
     sp = load_scene_params("humanm3_like")
     frames = int(round(args.seconds * sp.lidar.rate_hz)) + 1
     sp = sp.with_overrides(persons=args.persons, cameras=args.cameras, frames=frames)
@@ -84,6 +96,8 @@ def run(args) -> int:
     summary = {"session": {"persons": args.persons, "cameras": args.cameras,
                            "seconds": args.seconds, "seed": args.seed, "simulate_s": sim_s},
                "rows": rows, "total_s": total}
+    shown = show_results(out / "offline", out / "session", out)
+    summary["outputs_s"] = shown.seconds
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
     table = format_table(rows)
     atomic_write_text(out / "summary.md", table + f"\nTotal {total:.1f} s (simulation {sim_s:.1f} s).\n")
@@ -91,8 +105,101 @@ def run(args) -> int:
     steps.close()
     print(table)
     print(f"total {total:.1f} s (simulation {sim_s:.1f} s); results in {out}/")
+    print(where_to_look(shown, out))
     log.info("demo done")
     return 0
+
+
+@dataclass(frozen=True)
+class ShownResults:
+    """What ``show_results`` wrote for one result folder.
+
+    Attributes:
+        result_dir: the result shown.
+        bvh: one BVH per person (empty when the run has no SMPL fit).
+        topdown: the top-down figure.
+        reprojections: the reprojection figures.
+        errors: the errors-over-time figure, or None without ground truth.
+        rrd: the rerun recording, or None (no rerun-sdk).
+        camera_lines: each camera's path check line.
+        notes: what was left out, and why.
+        seconds: wall-clock seconds of each output: ``bvh``, ``figures``, ``recording``.
+    """
+
+    result_dir: Path
+    bvh: tuple[Path, ...]
+    topdown: Path
+    reprojections: tuple[Path, ...]
+    errors: Path | None
+    rrd: Path | None
+    camera_lines: tuple[str, ...]
+    notes: tuple[str, ...]
+    seconds: dict[str, float]
+
+
+def show_results(result_dir: Path, session_dir: Path, out: Path) -> ShownResults:
+    """Write ``out/bvh/`` (every person's BVH) and ``out/view/`` (figures and the rerun
+    recording, with the session's scans and ground truth) for one result folder."""
+    from freecap_graph.export.exporter import export_result
+    from freecap_graph.export.result import read_result
+    from freecap_graph.io.errors import InputError
+    from freecap_graph.io.session import read_session
+    from freecap_graph.viz.recording import write_rrd
+    from freecap_graph.viz.view import rendered_frames, write_view
+
+    result = read_result(result_dir)
+    seconds, notes = {}, []
+    t0 = time.perf_counter()
+    try:
+        bvh = export_result(result, "bvh", out / "bvh")
+        bvh_files, notes = bvh.files, list(bvh.skipped)
+    except InputError as e:  # no SMPL fit in this run
+        bvh_files, notes = (), [str(e)]
+    seconds["bvh"] = time.perf_counter() - t0
+    session = read_session(session_dir)
+    t0 = time.perf_counter()
+    view = write_view(result, out / "view", session, session_dir, rrd=False)
+    seconds["figures"] = time.perf_counter() - t0
+    notes += view.notes
+    t0 = time.perf_counter()
+    try:
+        import rerun  # noqa: F401
+    except ModuleNotFoundError:
+        rrd = None
+        notes.append("no rerun recording: rerun-sdk is not installed (pip install rerun-sdk)")
+    else:
+        rrd = write_rrd(out / "view" / "recording.rrd", result, session,
+                        rendered_frames(session_dir, [c.camera_id for c in result.cameras]))
+    seconds["recording"] = time.perf_counter() - t0
+    figs = view.figures
+    return ShownResults(
+        Path(result_dir), tuple(bvh_files), figs[0],
+        tuple(f for f in figs if f.name.startswith("reprojection_")),
+        next((f for f in figs if f.name == "errors.png"), None), rrd,
+        tuple(c.line() for c in view.cameras), tuple(notes), seconds)
+
+
+def where_to_look(shown: ShownResults, out: Path) -> str:
+    """The lines the demo ends with: each output, its folder, and how to open it."""
+    s = shown.seconds
+    lines = [f"Where to look (the offline result, {shown.result_dir}/; "
+             f"outputs took BVH {s['bvh']:.1f} s, figures {s['figures']:.1f} s, "
+             f"recording {s['recording']:.1f} s):"]
+    if shown.bvh:
+        lines.append(f"  BVH, one per person:  {shown.bvh[0].parent}/track_<id>.bvh "
+                     f"({len(shown.bvh)} files)")
+    lines.append(f"  top-down figure, with ground truth:  {shown.topdown}")
+    if shown.reprojections:
+        lines.append(f"  reprojection figures ({len(shown.reprojections)}):  "
+                     f"{shown.reprojections[0].parent}/reprojection_*.png")
+    if shown.errors is not None:
+        lines.append(f"  errors over time:  {shown.errors}")
+    if shown.rrd is not None:
+        lines.append(f"  rerun recording:  {shown.rrd}  (open it: rerun {shown.rrd})")
+    lines.append(f"  table:  {out / 'summary.md'};  run reports:  {out}/<mode>/report.md")
+    lines += ["Camera paths (offline):"] + [f"  {c}" for c in shown.camera_lines]
+    lines += [f"  note: {n}" for n in shown.notes]
+    return "\n".join(lines)
 
 
 def format_table(rows: list[dict]) -> str:
