@@ -98,6 +98,7 @@ def run(args) -> int:
                "rows": rows, "total_s": total}
     shown = show_results(out / "offline", out / "session", out)
     summary["outputs_s"] = shown.seconds
+    steps.update(1)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
     table = format_table(rows)
     atomic_write_text(out / "summary.md", table + f"\nTotal {total:.1f} s (simulation {sim_s:.1f} s).\n")
