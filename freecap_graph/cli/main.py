@@ -22,7 +22,7 @@ from freecap_graph.io.errors import InputError
 
 # Subcommand modules, in the order they appear in --help. Modules that are not present
 # (a stage that has not landed) are skipped.
-_COMMANDS = ("validate", "simulate", "run", "batch", "eval", "export", "view", "detect2d",
+_COMMANDS = ("validate", "simulate", "import", "run", "batch", "eval", "export", "view", "detect2d",
              "bench", "demo")
 
 EXIT_USAGE = 2

@@ -255,6 +255,21 @@ def _rate(d: dict, mpath: Path, field: str) -> float:
     return float(r)
 
 
+def read_camera_observations(path: str | Path, convention: str | None = None) -> CameraPeople:
+    """A camera observation file (``cameras/<id>.npz``, or ``freecap detect2d``'s output):
+    timestamps_s, track_ids, keypoints_px, body_pose, and the keypoint convention (from the
+    file's ``keypoint_convention`` when ``convention`` is None)."""
+    path = Path(path)
+    o = _load_npz(path, "observations")
+    if convention is None:
+        convention = str(o["keypoint_convention"])
+    if convention not in CONVENTIONS:
+        raise InputError(path, "keypoint_convention",
+                         f"unknown convention {convention!r}; known: {sorted(CONVENTIONS)}")
+    return _wrap(path, CameraPeople, o["timestamps_s"], o["track_ids"], o["keypoints_px"],
+                 convention, o["body_pose"])
+
+
 def read_session(session_dir: str | Path, *, load_scans: bool = True) -> Session:
     """Read and validate a session folder. Raises ``InputError`` on any malformed input."""
     root = Path(session_dir)
@@ -299,10 +314,7 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True) -> Session
             raise InputError(mpath, prefix + "keypoint_convention",
                              f"unknown convention {conv!r}; known: {sorted(CONVENTIONS)}")
         intr = _read_intrinsics(ci, mpath, prefix)
-        opath = root / _req(ci, "observations", mpath, prefix)
-        o = _load_npz(opath, prefix + "observations")
-        people = _wrap(opath, CameraPeople, o["timestamps_s"], o["track_ids"],
-                       o["keypoints_px"], conv, o["body_pose"])
+        people = read_camera_observations(root / _req(ci, "observations", mpath, prefix), conv)
         cams.append(CameraStream(cid, intr, people, _rate(ci, mpath, prefix.rstrip("."))))
     gt = None
     if m.get("ground_truth"):

@@ -333,7 +333,11 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray],
 def _encode(tmp: str, frames: Iterable[np.ndarray], pts: np.ndarray, codec: str,
             rate: Fraction, rotation_deg: int) -> None:
     n = 0
-    with av.open(tmp, "w") as container:
+    # MP4/MOV keep the first frame's time in the edit list, in the movie timescale
+    # (ffmpeg's default 1/1000 s): on the write time base it keeps every PTS exact
+    opts = ({"movie_timescale": str(WRITE_TIME_BASE.denominator)}
+            if tmp.lower().endswith((".mp4", ".mov")) else {})
+    with av.open(tmp, "w", options=opts) as container:
         stream = None
         for img in frames:
             if n >= len(pts):

@@ -56,6 +56,17 @@ def test_other_containers_keep_the_frame_times(tmp_path, suffix):
     assert cam.num_frames == 4
 
 
+@pytest.mark.parametrize("suffix", [".mp4", ".mov"])
+def test_a_late_sub_millisecond_start_is_kept(tmp_path, suffix):
+    """A recording's stamps are clock times: the first one is neither 0 nor on a 1 ms grid
+    (MP4's edit list would round it to the movie timescale)."""
+    t = 99.899226 + np.arange(4) / 30.0
+    img = np.full((16, 16, 3), 90, np.uint8)
+    write_video(tmp_path / f"v{suffix}", (img for _ in t), t)
+    np.testing.assert_allclose(open_camera_frames(tmp_path / f"v{suffix}").timestamps_s, t,
+                               atol=1e-5)
+
+
 def test_frames_from_the_middle_seek_to_the_right_frames(tmp_path):
     n = 40
     stamps = np.cumsum(np.where(np.arange(n) % 3 == 0, 0.05, 0.02))

@@ -112,3 +112,35 @@ def fit_ground_plane(points_w: np.ndarray, params: GroundParams, rng: np.random.
     if n[2] < np.cos(np.deg2rad(params.max_tilt_deg)):
         n, d = normals[best], float(offsets[best])
     return GroundPlane(n, d, int(counts[best]), True)
+
+
+def levelling_transform(points: np.ndarray, params: GroundParams, max_tilt_deg: float = 45.0,
+                        seed: int = 0) -> tuple[np.ndarray, GroundPlane]:
+    """The rigid transform that puts the ground of a (possibly tilted) LiDAR level at z = 0.
+
+    Args:
+        points: (N, 3) points in the sensor frame, from several sweeps (metres).
+        params: RANSAC settings; ``max_tilt_deg`` replaces its tilt bound (a mounted sensor
+            may lean more than the per-sweep fit allows).
+
+    Returns:
+        ``T`` (4, 4) with world = T @ sensor (a rotation taking the ground normal to +z by
+        the smallest turn, so the heading is kept, then a shift putting the ground at
+        z = 0), and the plane it was fitted from.
+
+    Raises:
+        ValueError: no ground plane found (``GroundPlane.fitted`` False).
+    """
+    from dataclasses import replace
+
+    from freecap_graph.core.rotations import min_rotation
+
+    p = replace(params, max_tilt_deg=max_tilt_deg)
+    plane = fit_ground_plane(points, p, np.random.default_rng(seed))
+    if not plane.fitted:
+        raise ValueError(f"no ground plane among {len(points)} points (tilt up to "
+                         f"{max_tilt_deg:g} deg, inliers within {p.inlier_dist_m:g} m)")
+    T = np.eye(4)
+    T[:3, :3] = min_rotation(plane.normal, np.array([0.0, 0.0, 1.0]))
+    T[2, 3] = -plane.offset_m   # (R x)_z = n . x, so z' = n . x - d: the height above it
+    return T, plane
