@@ -14,7 +14,12 @@ Pipeline, per frame and per person box:
 2. The 33 landmarks (normalised to the crop) are mapped back to full-image pixels; the
    confidence is MediaPipe's per-landmark ``visibility`` in [0, 1].
 
-Without a boxes file every frame is one crop (the whole image) and one track (id 0).
+Without a boxes file (``detect_people``) the multi-person PoseLandmarker (a Tasks bundle that
+``make detect-setup`` builds from the wheel's BlazePose models, ``<venv>/pose_landmarker.task``)
+runs on overlapping tiles and the downscaled whole image; duplicates are merged, implausible
+poses rejected (``frontend.multiperson``), and the detections are linked into tracks by
+``frontend.tracks2d.link_detections``. ``detect_keypoints`` without boxes keeps the old
+behaviour: the whole image is one crop and one track (id 0).
 
 Boxes file (JSON), pixels, one entry per person and frame::
 
@@ -35,6 +40,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sys
 from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -44,8 +50,19 @@ import numpy as np
 
 from freecap_graph.core.skeleton import BLAZEPOSE33, NUM_BODY_POSE_JOINTS
 from freecap_graph.core.types import CameraPeople
+from freecap_graph.frontend.multiperson import (
+    FramePoses,
+    MergeParams,
+    PlausibilityParams,
+    TileParams,
+    detect_frame_poses,
+    foot_height_plausible,
+    keypoint_boxes,
+)
+from freecap_graph.frontend.tracks2d import Tracks2DParams, Tracks2DStats, link_detections
 from freecap_graph.io.atomic import atomic_savez
 from freecap_graph.io.errors import InputError
+from freecap_graph.io.keypoints2d import Detection2D
 
 logger = logging.getLogger(__name__)
 
@@ -129,6 +146,57 @@ class MediaPipePose(PoseEstimator2D):
 
     def close(self) -> None:
         self._pose.close()
+
+
+def default_bundle_path() -> Path:
+    """Where ``make detect-setup`` puts the PoseLandmarker bundle (``<venv>/...task``)."""
+    return Path(sys.prefix) / "pose_landmarker.task"
+
+
+class MediaPipePoseLandmarker:
+    """MediaPipe Tasks ``PoseLandmarker`` (several people per image) in image mode.
+
+    Args:
+        bundle_path: the ``.task`` bundle (default ``default_bundle_path()``).
+        num_poses: most people per image (per tile).
+        min_detection_confidence, min_presence_confidence: detector thresholds in [0, 1].
+
+    Raises:
+        DetectorUnavailableError: mediapipe is missing, or the bundle is missing or bad.
+    """
+
+    def __init__(self, bundle_path: str | Path | None = None, num_poses: int = 4,
+                 min_detection_confidence: float = 0.3,
+                 min_presence_confidence: float = 0.3) -> None:
+        mp = import_mediapipe()
+        from mediapipe.tasks.python import BaseOptions, vision
+
+        path = Path(bundle_path) if bundle_path is not None else default_bundle_path()
+        if not path.is_file():
+            raise DetectorUnavailableError(
+                f"{path}: no PoseLandmarker bundle; run `make detect-setup` (or `python "
+                f"scripts/build_pose_bundle.py --out {path}`)")
+        opts = vision.PoseLandmarkerOptions(
+            base_options=BaseOptions(model_asset_path=str(path)), num_poses=int(num_poses),
+            running_mode=vision.RunningMode.IMAGE,
+            min_pose_detection_confidence=float(min_detection_confidence),
+            min_pose_presence_confidence=float(min_presence_confidence))
+        try:
+            self._lm = vision.PoseLandmarker.create_from_options(opts)
+        except (RuntimeError, ValueError) as e:
+            raise DetectorUnavailableError(f"{path}: not a PoseLandmarker bundle ({e})") from None
+        self._mp = mp
+
+    def estimate_all(self, image_rgb: np.ndarray) -> list[np.ndarray]:
+        """(33, 4) per person: x, y normalised to the image, visibility, presence."""
+        img = self._mp.Image(image_format=self._mp.ImageFormat.SRGB,
+                             data=np.ascontiguousarray(image_rgb))
+        res = self._lm.detect(img)
+        return [np.array([[lm.x, lm.y, lm.visibility, lm.presence] for lm in pose])
+                for pose in res.pose_landmarks]
+
+    def close(self) -> None:
+        self._lm.close()
 
 
 # --- inputs -------------------------------------------------------------------------------
@@ -426,3 +494,86 @@ def write_detections(path: str | Path, det: KeypointDetections) -> Path:
                  height_px=np.int64(det.height_px), rate_hz=np.float64(det.fps),
                  frame_names=np.asarray(det.frame_names, dtype=str))
     return Path(path)
+
+
+@dataclass(frozen=True)
+class MultiPersonDetections:
+    """Output of ``detect_people``.
+
+    Attributes:
+        detections: the linked tracks (``KeypointDetections``).
+        per_frame: per frame, the accepted detections (before linking; ``track_id`` -1).
+        detection_track: per frame, (n_f,) track row of each detection, -1 if unlinked.
+        num_raw: poses the detector returned, over all frames and windows.
+        num_foot_rejected: poses dropped by the foot-to-height check.
+        link_stats: counts of the linker.
+    """
+
+    detections: KeypointDetections
+    per_frame: tuple[tuple[Detection2D, ...], ...]
+    detection_track: tuple[np.ndarray, ...]
+    num_raw: int
+    num_foot_rejected: int
+    link_stats: Tracks2DStats
+
+
+def accept_poses(per_frame: Sequence[FramePoses], plaus: PlausibilityParams
+                 ) -> list[tuple[Detection2D, ...]]:
+    """The foot-to-height check over all frames of one camera, then one ``Detection2D`` per
+    kept pose (box: the extent of its keypoints)."""
+    counts = [len(fp.scores) for fp in per_frame]
+    all_kp = (np.concatenate([fp.keypoints_px for fp in per_frame])
+              if sum(counts) else np.zeros((0, BLAZEPOSE33.num_joints, 3)))
+    ok = foot_height_plausible(all_kp, plaus)
+    out, start = [], 0
+    for fp, n in zip(per_frame, counts):
+        keep = ok[start:start + n]
+        start += n
+        kp = fp.keypoints_px[keep]
+        boxes = keypoint_boxes(kp)
+        out.append(tuple(Detection2D(k, float(s), -1, b)
+                         for k, s, b in zip(kp, fp.scores[keep], boxes)))
+    return out
+
+
+def detect_people(frames: Iterator[Frame], estimator: MediaPipePoseLandmarker, fps: float,
+                  tiles: TileParams = TileParams(), merge: MergeParams = MergeParams(),
+                  plaus: PlausibilityParams = PlausibilityParams(),
+                  tracks: Tracks2DParams = Tracks2DParams(),
+                  progress=None) -> MultiPersonDetections:
+    """Multi-person detection over the frames of one camera, linked into tracks.
+
+    Args:
+        frames: the frames, in order.
+        estimator: anything with ``estimate_all(image_rgb) -> list of (33, 4)``.
+        fps: the frames' rate (for the record).
+        tiles, merge, plaus: ``frontend.multiperson`` settings; tracks: the linker's.
+        progress: optional ``f()`` called once per frame.
+    """
+    import cv2
+
+    poses: list[FramePoses] = []
+    times, names, size = [], [], None
+    for fr in frames:
+        h, w = fr.image_bgr.shape[:2]
+        size = (w, h)
+        rgb = cv2.cvtColor(fr.image_bgr, cv2.COLOR_BGR2RGB)
+        poses.append(detect_frame_poses(rgb, estimator.estimate_all, tiles, merge, plaus))
+        times.append(fr.time_s)
+        names.append(fr.name)
+        if progress is not None:
+            progress()
+    if size is None:
+        raise InputError("-", "frames", "no frame could be read")
+    per_frame = accept_poses(poses, plaus)
+    n_before = sum(len(fp.scores) for fp in poses)
+    n_after = sum(len(d) for d in per_frame)
+    t = np.asarray(times, np.float64)
+    linked = link_detections(per_frame, t, BLAZEPOSE33.name, tracks)
+    num_raw = sum(fp.num_raw for fp in poses)
+    logger.info("%d frames: %d raw poses, %d kept (%d dropped by the foot-to-height check), "
+                "%d tracks", len(t), num_raw, n_after, n_before - n_after,
+                len(linked.people.track_ids))
+    det = KeypointDetections(linked.people, size[0], size[1], tuple(names), float(fps))
+    return MultiPersonDetections(det, tuple(per_frame), linked.detection_track, num_raw,
+                                 n_before - n_after, linked.stats)
