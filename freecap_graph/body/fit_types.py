@@ -26,10 +26,10 @@ class FitParams:
         num_surface_vertices: coarse vertex subset of the first stage of the nearest-vertex
             search (the match itself is a full-resolution vertex).
         sigma_rot_accel_deg_s2: angular acceleration sigma of every local rotation (tangent
-            second difference / dt^2); <= 0 disables the term.
-        sigma_trans_accel_m_s2: root translation acceleration sigma; <= 0 disables it.
+            second difference / dt^2); 0 disables the term.
+        sigma_trans_accel_m_s2: root translation acceleration sigma; 0 disables it.
         prior_sigma_scale: multiplies the learned pose-prior standard deviations (larger =
-            weaker prior); <= 0 disables the pose prior.
+            weaker prior); 0 disables the pose prior.
         prior_min_sigma_deg: floor of every pose-prior standard deviation.
         beta_prior_sigma: shape prior sigma in population standard deviations.
         max_iters: Levenberg-Marquardt iterations.
@@ -63,6 +63,10 @@ class FitParams:
                      "cg_max_iters"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("sigma_rot_accel_deg_s2", "sigma_trans_accel_m_s2", "prior_sigma_scale",
+                     "rel_tol", "cg_rel_tol"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ from freecap_graph.body.pose_prior import PosePrior, load_pose_prior
 from freecap_graph.core.plugins import CheckpointError, default_checkpoint, learned_component
 from freecap_graph.core.skeleton import SMPL24
 from freecap_graph.core.types import SmplParams
-from freecap_graph.io.config import CONFIG_DIR, load_params
+from freecap_graph.io.config import CONFIG_DIR, check_non_negative, load_params
 
 if TYPE_CHECKING:
     from freecap_graph.body.model import BodyModel
@@ -71,6 +71,9 @@ class RegressorParams:
     checkpoint: str = "auto"
     window_stride: int = 0
     use_point_centroid: bool = True
+
+    def __post_init__(self) -> None:
+        check_non_negative(self, "window_stride")
 
 
 @dataclass(frozen=True)

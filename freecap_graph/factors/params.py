@@ -13,11 +13,19 @@ from typing import Literal
 import numpy as np
 
 from freecap_graph.core.skeleton import SMPL24
+from freecap_graph.io.config import check_non_negative, check_positive, require
 
 # knees, ankles, feet, elbows, wrists, hands
 LIMB_JOINTS = tuple(SMPL24.joint_names.index(n) for n in (
     "left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot",
     "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hand", "right_hand"))
+
+
+def _check_unit(obj, *names: str) -> None:
+    """Each named attribute of ``obj`` must lie in [0, 1] (a confidence threshold)."""
+    for n in names:
+        v = getattr(obj, n)
+        require(0.0 <= v <= 1.0, n, f"must be in [0, 1], got {v!r}")
 
 @dataclass(frozen=True)
 class LidarNoise:
@@ -48,6 +56,12 @@ class LidarNoise:
     person_offset: bool = False
     person_offset_corr_time_s: float = 1.0
 
+    def __post_init__(self) -> None:
+        check_positive(self, "sigma_m", "range_ref_m", "points_ref", "max_sigma_m",
+                       "person_offset_corr_time_s")
+        check_non_negative(self, "bone_vector_sigma_m")
+        _check_unit(self, "min_conf")
+
     def split(self) -> tuple[float, float]:
         """The error split into each joint's own part and the part common to the person,
         as the bone vectors imply it (their sigma is that of a difference of two joints):
@@ -68,6 +82,12 @@ class ReprojectionNoise:
     max_interp_gap_s: float = 0.05
     min_landmark_sigma_m: float = 0.01
 
+    def __post_init__(self) -> None:
+        check_positive(self, "sigma_px", "huber_k")
+        check_non_negative(self, "keypoint_offset_inflation", "max_interp_gap_s",
+                           "min_landmark_sigma_m")
+        _check_unit(self, "min_conf")
+
 
 @dataclass(frozen=True)
 class JointSmoothness:
@@ -79,6 +99,11 @@ class JointSmoothness:
 
     sigma_accel_mps2: float = 60.0
     sigma_accel_limb_mps2: float | None = 200.0
+
+    def __post_init__(self) -> None:
+        check_positive(self, "sigma_accel_mps2")
+        if self.sigma_accel_limb_mps2 is not None:
+            check_positive(self, "sigma_accel_limb_mps2")
 
     def sigma_per_joint(self) -> np.ndarray:
         """(24,) acceleration sigma of each SMPL-24 joint, m/s^2."""
@@ -100,11 +125,18 @@ class CameraSmoothness:
     sigma_accel_rot_deg_per_s2: float = 120.0
     sigma_accel_trans_mps2: float = 4.0
 
+    def __post_init__(self) -> None:
+        check_positive(self, "sigma_rot_deg_per_s", "sigma_trans_m_per_s",
+                       "sigma_accel_rot_deg_per_s2", "sigma_accel_trans_mps2")
+
 
 @dataclass(frozen=True)
 class CameraPrior:
     sigma_rot_deg: float = 30.0
     sigma_trans_m: float = 5.0
+
+    def __post_init__(self) -> None:
+        check_positive(self, "sigma_rot_deg", "sigma_trans_m")
 
 
 @dataclass(frozen=True)
@@ -112,16 +144,25 @@ class Bones:
     sigma_m: float = 0.02
     enabled: bool = True
 
+    def __post_init__(self) -> None:
+        check_positive(self, "sigma_m")
+
 
 @dataclass(frozen=True)
 class Observability:
     min_points: int = 6
     min_spread_m: float = 0.15
 
+    def __post_init__(self) -> None:
+        check_non_negative(self, "min_points", "min_spread_m")
+
 
 @dataclass(frozen=True)
 class Outliers:
     association_max_median_px: float = 30.0
+
+    def __post_init__(self) -> None:
+        check_positive(self, "association_max_median_px")
 
 
 @dataclass(frozen=True)
@@ -141,8 +182,13 @@ class SolverParams:
     pcg_relative_tol: float = 1e-2
 
     def __post_init__(self) -> None:
-        if not 0 < self.pcg_relative_tol < 1:
-            raise ValueError(f"pcg_relative_tol must be in (0, 1), got {self.pcg_relative_tol}")
+        check_positive(self, "max_iterations", "lambda_upper_bound", "lambda_lower_bound")
+        check_non_negative(self, "relative_error_tol", "absolute_error_tol")
+        require(self.lambda_lower_bound <= self.lambda_upper_bound, "lambda_lower_bound",
+                f"must be <= lambda_upper_bound ({self.lambda_upper_bound}), "
+                f"got {self.lambda_lower_bound}")
+        require(0 < self.pcg_relative_tol < 1, "pcg_relative_tol",
+                f"must be in (0, 1), got {self.pcg_relative_tol}")
 
 
 @dataclass(frozen=True)

@@ -69,7 +69,9 @@ class KeypointParams:
     try_flip: bool = True
 
     def __post_init__(self) -> None:
-        check_non_negative(self, "min_conf_2d", "min_conf_3d")
+        for n in ("min_conf_2d", "min_conf_3d"):
+            v = getattr(self, n)
+            require(0.0 <= v <= 1.0, n, f"must be in [0, 1], got {v!r}")
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,8 @@ from typing import Literal
 
 import numpy as np
 
+from freecap_graph.io.config import check_non_negative, check_positive
+
 
 @dataclass(frozen=True)
 class OnlineParams:
@@ -62,10 +64,10 @@ class OnlineParams:
     replay_speed: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.matcher_processes < 0:
-            raise ValueError(f"matcher_processes: must be >= 0, got {self.matcher_processes}")
-        if not self.replay_speed >= 0:
-            raise ValueError(f"replay_speed: must be >= 0, got {self.replay_speed}")
+        check_positive(self, "lag_s", "bone_history", "camera_reset_s",
+                       "lidar_common_corr_time_s", "rate_hz")
+        check_non_negative(self, "camera_delay_frames", "relinearize_threshold", "workers",
+                           "matcher_processes", "replay_speed")
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from freecap_graph.core.projection import MIN_DEPTH_M, projection_jacobians
+from freecap_graph.io.config import check_non_negative, check_positive, require
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,14 @@ class KalmanParams:
     bone_sigma_m: float = 0.02
     lidar_common_sigma_m: float = 0.0
     lidar_common_corr_time_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        accel = np.atleast_1d(np.asarray(self.sigma_accel_mps2, float))
+        require(accel.size > 0 and bool(np.all(accel > 0)), "sigma_accel_mps2",
+                f"must be > 0, got {self.sigma_accel_mps2!r}")
+        check_positive(self, "init_sigma_vel_mps", "huber_k", "iterations", "max_gap_s",
+                       "gate_sigmas", "bone_sigma_m", "lidar_common_corr_time_s")
+        check_non_negative(self, "lidar_common_sigma_m")
 
 
 def finite0(x: np.ndarray) -> np.ndarray:

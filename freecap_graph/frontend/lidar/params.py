@@ -11,7 +11,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from freecap_graph.io.config import CONFIG_DIR, load_params, require
+from freecap_graph.io.config import (
+    CONFIG_DIR,
+    check_non_negative,
+    check_positive,
+    load_params,
+    require,
+)
 
 DEFAULT_CONFIG = CONFIG_DIR / "frontend" / "lidar.yaml"
 
@@ -45,6 +51,7 @@ class GroundParams:
         require(self.iterations >= 1, "iterations", "must be >= 1")
         require(self.max_score_points >= 3, "max_score_points", "must be >= 3")
         require(self.min_inliers >= 3, "min_inliers", "must be >= 3")
+        check_non_negative(self, "seed")
 
 
 @dataclass(frozen=True)
@@ -91,12 +98,17 @@ class ClusterParams:
         for n in ("max_height_m", "link_dist_m", "min_top_height_m", "max_person_extent_m",
                   "merge_capture_dist_m", "profile_slab_m"):
             require(getattr(self, n) > 0, n, "must be > 0")
+        check_positive(self, "max_top_height_m", "max_cluster_extent_m")
         require(self.min_points >= 1, "min_points", "must be >= 1")
         require(self.min_top_height_m <= self.max_top_height_m, "min_top_height_m",
                 "must be <= max_top_height_m")
         require(self.max_person_extent_m <= self.max_cluster_extent_m,
                 "max_person_extent_m", "must be <= max_cluster_extent_m")
         require(self.kmeans_iterations >= 1, "kmeans_iterations", "must be >= 1")
+        check_non_negative(self, "min_merged_extent_m", "fragment_dist_m",
+                           "fragment_max_points", "fragment_max_extent_m")
+        require(0.0 <= self.fragment_max_frac <= 1.0, "fragment_max_frac",
+                f"must be in [0, 1], got {self.fragment_max_frac!r}")
 
 
 @dataclass(frozen=True)
@@ -157,6 +169,8 @@ class TrackerParams:
         require(self.max_coast_frames >= 0, "max_coast_frames", "must be >= 0")
         require(self.confirm_hits >= 1, "confirm_hits", "must be >= 1")
         require(self.static_window_frames >= 0, "static_window_frames", "must be >= 0")
+        check_non_negative(self, "static_max_motion_m", "column_max_width_range_m",
+                           "occlusion_margin_deg", "occlusion_min_range_gap_m")
 
 
 @dataclass(frozen=True)
