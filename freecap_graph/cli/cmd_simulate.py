@@ -1,7 +1,8 @@
 """``freecap simulate``: simulate a session (one LiDAR, moving cameras) with ground truth.
 
     freecap simulate --scene NAME_OR_YAML [--motion FILE.bvh ...] [--joint-map FILE.yaml]
-                     [--persons N] [--cameras C] [--frames F] [--render] --seed S --out DIR
+                     [--persons N] [--cameras C] [--frames F] [--render]
+                     [--recording DIR] --seed S --out DIR
 """
 
 from __future__ import annotations
@@ -28,6 +29,10 @@ def register(sub) -> None:
     p.add_argument("--frames", type=int, help="override lidar.frames (sweeps)")
     p.add_argument("--render", action="store_true",
                    help="also write preview images cameras/<id>/frames/%%06d.png")
+    p.add_argument("--recording", metavar="DIR",
+                   help="also write the session as a recording (docs/RECORDING.md) in DIR: "
+                        "PCD sweeps and a ROS2 bag, one video per camera, calibration files, "
+                        "recording.yaml, and the ground truth in DIR/ground_truth")
     p.add_argument("--window-s", type=float, default=None,
                    help="write a long session as overlapping windows OUT/w000, w001, ... "
                         "(each a session; no raw scans), for 'freecap run OUT --windows'")
@@ -84,6 +89,10 @@ def run(args) -> int:
                for m in args.motion]
     if args.window_s is not None:
         return _run_windows(args, params, model, motions)
+    if args.recording is not None:
+        from freecap_graph.sim.recording import check_recording_target
+
+        check_recording_target(params, args.recording)
     with tqdm(total=1, desc="scene", leave=False, disable=getattr(args, "quiet", False)) as bar:
         current = ["scene"]
 
@@ -105,10 +114,48 @@ def run(args) -> int:
             for k, img in render_camera(result.scene, cam, model, params.render):
                 if not cv2.imwrite(str(folder / f"{k:06d}.png"), img):
                     raise OSError(f"could not write {folder / f'{k:06d}.png'}")
+    if args.recording is not None:
+        _write_recording(args, params, model, result)
     print(summarize(result.session).format())
     print("stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.stage_times_s.items()))
     print(f"wrote {out}")
     return 0
+
+
+def _write_recording(args, params, model, result) -> None:
+    import time
+
+    from tqdm import tqdm
+
+    from freecap_graph.sim.recording import write_recording
+
+    quiet = getattr(args, "quiet", False)
+    stages = ["lidar files"] + [f"video {c.camera_id}" for c in result.cameras]
+    totals = [len(result.session.lidar_people.timestamps_s)] + [len(c.times_s)
+                                                               for c in result.cameras]
+    bars = {s: tqdm(total=n, desc=s, position=i, leave=False, disable=quiet)
+            for i, (s, n) in enumerate(zip(stages, totals))}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        bar = bars.get(stage)
+        if bar is not None:
+            bar.update(done - bar.n)
+
+    t0 = time.perf_counter()
+    try:
+        rep = write_recording(result, params, args.seed, args.recording, model=model,
+                              progress=progress)
+    finally:
+        for bar in bars.values():
+            bar.close()
+    frames = sum(rep.camera_frames.values())
+    w, h = rep.video_size_px
+    print(f"recording: {rep.lidar_sweeps} sweeps, {frames} frames in {len(rep.camera_frames)} "
+          f"videos at {w}x{h} (render " + ", ".join(
+              f"{c} {1000 * s:.0f} ms" for c, s in rep.render_s_per_frame.items())
+          + " per frame); " + ", ".join(f"{k} {v:.1f} s" for k, v in rep.stage_times_s.items())
+          + f"; {time.perf_counter() - t0:.1f} s in all")
+    print(f"wrote {rep.folder} (stamps start at {rep.time_origin_s:g} s on both clocks)")
 
 
 def _run_windows(args, params, model, motions) -> int:
@@ -122,6 +169,9 @@ def _run_windows(args, params, model, motions) -> int:
 
     if args.render:
         raise InputError("--render", "--window-s", "windows are written without preview images")
+    if args.recording is not None:
+        raise InputError("--recording", "--window-s", "a recording is written whole, not in "
+                                                      "windows")
     params = dataclasses.replace(params, lidar=dataclasses.replace(params.lidar,
                                                                    save_points="none"))
     out = Path(args.out)

@@ -472,12 +472,33 @@ class RenderParams:
 
 
 @dataclass(frozen=True)
+class RecordingParams:
+    """Recordings written by ``freecap simulate --recording`` (``sim.recording``).
+
+    Attributes:
+        width_px: video width (even); the height keeps the camera's aspect ratio (rounded to
+            even), and the calibration file is written for that size.
+        mesh_cell_m: vertex-clustering cell of the rendered body mesh (``sim.raster``).
+    """
+
+    width_px: int = 960
+    mesh_cell_m: float = 0.03
+
+    def __post_init__(self) -> None:
+        _name_rules(self)
+        require(32 <= self.width_px <= 7680 and self.width_px % 2 == 0, "width_px",
+                f"must be even and in [32, 7680], got {self.width_px}")
+        require(0.005 <= self.mesh_cell_m <= 0.2, "mesh_cell_m",
+                f"must be in [0.005, 0.2] m, got {self.mesh_cell_m}")
+
+
+@dataclass(frozen=True)
 class SceneParams:
     """A whole simulated session.
 
     Attributes:
         name: session name.
-        people, clutter, lidar, cameras, frontends, render: the sections above.
+        people, clutter, lidar, cameras, frontends, render, recording: the sections above.
         source: file the parameters came from (for error messages), ``""`` if built in code.
     """
 
@@ -488,6 +509,7 @@ class SceneParams:
     cameras: CameraParams = field(default_factory=CameraParams)
     frontends: FrontendParams = field(default_factory=FrontendParams)
     render: RenderParams = field(default_factory=RenderParams)
+    recording: RecordingParams = field(default_factory=RecordingParams)
     source: str = field(default="", metadata={"in_config": False})
 
     @property
