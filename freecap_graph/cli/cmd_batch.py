@@ -6,7 +6,9 @@
 
 Results of session S go to DIR/S (as ``freecap run`` writes them); DIR/batch_report.json
 records every session's outcome (done, skipped, failed with its reason). A rerun skips the
-sessions whose results are complete. Exit code 0 when no session failed, 1 otherwise, 2 on
+sessions whose results are complete; a redone session's old folder is kept as DIR/S.prev.
+DIR is checked before any work and locked for the whole batch (``.DIR.lock``: a second
+batch on it exits 2); each session's folder is written whole, under its own lock. Exit code 0 when no session failed, 1 otherwise, 2 on
 bad input (no session folder matched, bad config, unreachable scheduler).
 
 Workers read the sessions and write the results themselves: with ``--scheduler``, they must
@@ -45,6 +47,14 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from freecap_graph.io.atomic import check_out_folder, folder_lock
+
+    args.out = str(check_out_folder(args.out))  # before any work
+    with folder_lock(args.out):
+        return _run(args)
+
+
+def _run(args) -> int:
     import dataclasses
 
     from tqdm import tqdm

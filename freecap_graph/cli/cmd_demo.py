@@ -11,6 +11,11 @@ compares LiDAR-only, offline, online and the calibrated oracle. Writes ./demo_ou
                                      and recording.rrd (``rerun demo_out/view/recording.rrd``)
 
 and ends by printing where to look.
+
+The folder is written whole (``io.atomic.replace_folder``: into a sibling temporary folder,
+renamed into place when the demo is done, under the lock ``.demo_out.lock``); a rerun keeps
+the previous one as ``demo_out.prev``, so no file of an earlier run (a person's BVH, a
+figure) is left beside the new ones.
 """
 
 from __future__ import annotations
@@ -32,7 +37,42 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+# what the demo writes in its folder (an existing folder holding anything else is refused)
+DEMO_ENTRIES = frozenset({"summary.md", "summary.json", "session", "offline", "online",
+                          "oracle", "bvh", "view"})
+
+
 def run(args) -> int:
+    from freecap_graph.io.atomic import check_out_folder, replace_folder
+
+    out = check_out_folder(args.out, DEMO_ENTRIES)  # before any work
+    with replace_folder(out, DEMO_ENTRIES) as tmp:
+        table, total, sim_s, shown = _demo(args, tmp)
+        for name in DEMO_ENTRIES:  # the result folders' own locks, private to this folder
+            (tmp / f".{name}.lock").unlink(missing_ok=True)
+    print(table)
+    print(f"total {total:.1f} s (simulation {sim_s:.1f} s); results in {args.out}/")
+    print(where_to_look(_rebased(shown, tmp, Path(args.out)), Path(args.out)))
+    logging.getLogger("freecap.demo").info("demo done")
+    return 0
+
+
+def _rebased(shown: "ShownResults", tmp: Path, out: Path) -> "ShownResults":
+    """``shown`` with its paths in the temporary folder moved to where they are now."""
+    import dataclasses
+
+    def move(p):
+        return None if p is None else out / Path(p).relative_to(tmp)
+
+    return dataclasses.replace(
+        shown, result_dir=move(shown.result_dir), bvh=tuple(map(move, shown.bvh)),
+        topdown=move(shown.topdown), reprojections=tuple(map(move, shown.reprojections)),
+        errors=move(shown.errors), rrd=move(shown.rrd))
+
+
+def _demo(args, out: Path) -> tuple[str, float, float, "ShownResults"]:
+    """The demo, written into ``out``: (the table, total and simulation seconds, what
+    ``show_results`` wrote)."""
     from tqdm import tqdm
 
     from freecap_graph.core.types import JointEstimates
@@ -40,7 +80,7 @@ def run(args) -> int:
     from freecap_graph.io.atomic import atomic_write_text
     from freecap_graph.io.session import read_session, write_session
     from freecap_graph.offline.solve import solve_offline
-    from freecap_graph.pipeline.outputs import write_result
+    from freecap_graph.pipeline.outputs import session_content_hash, write_result
     from freecap_graph.pipeline.stages import (
         PipelineParams,
         PipelineResult,
@@ -50,8 +90,6 @@ def run(args) -> int:
     from freecap_graph.sim.params import load_scene_params
     from freecap_graph.sim.simulate import simulate
 
-    log = logging.getLogger("freecap.demo")
-    out = Path(args.out)
     t_all = time.perf_counter()
     quiet = logging.getLogger().level > logging.INFO
     steps = tqdm(total=7, desc="demo", unit="stage", disable=quiet)
@@ -62,6 +100,7 @@ def run(args) -> int:
     session = simulate(sp, args.seed)
     write_session(session, out / "session")
     session = read_session(out / "session", load_scans=False)
+    sha = session_content_hash(out / "session")
     sim_s = time.perf_counter() - t0
     steps.update(1)
     params = PipelineParams()
@@ -90,7 +129,8 @@ def run(args) -> int:
         res: PipelineResult = run_pipeline(session, mode, params, oracle=oracle)
         dt = time.perf_counter() - t0
         rep = add_row(name, res.joints, res.camera_trajectories, dt)
-        write_result(res, session, out / ("oracle" if oracle else mode), rep)
+        write_result(res, session, out / ("oracle" if oracle else mode), rep,
+                     session_sha256=sha)
         steps.update(1)
     total = time.perf_counter() - t_all
     summary = {"session": {"persons": args.persons, "cameras": args.cameras,
@@ -104,11 +144,7 @@ def run(args) -> int:
     atomic_write_text(out / "summary.md", table + f"\nTotal {total:.1f} s (simulation {sim_s:.1f} s).\n")
     steps.update(1)
     steps.close()
-    print(table)
-    print(f"total {total:.1f} s (simulation {sim_s:.1f} s); results in {out}/")
-    print(where_to_look(shown, out))
-    log.info("demo done")
-    return 0
+    return table, total, sim_s, shown
 
 
 @dataclass(frozen=True)

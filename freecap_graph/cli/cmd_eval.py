@@ -6,6 +6,11 @@ Result tracks are paired with ground-truth people by their ids when those are th
 session's LiDAR tracks (a stand-in run), and by spatio-temporal overlap otherwise (a
 learned front-end numbers its own tracks): ``evaluation.pairing``. The pairing used and
 its pairs are printed and written to the JSON.
+
+The result must come from the --gt session: its ``result.json`` records the session's content
+hash (``pipeline.outputs.session_content_hash``), and a --gt whose hash differs is refused
+(exit 2) unless ``--force``. A result written before hashes were recorded is evaluated with a
+warning.
 """
 
 from __future__ import annotations
@@ -28,7 +33,36 @@ def register(sub) -> None:
     p.add_argument("--max-pair-m", type=float, default=DEFAULT_MAX_PAIR_DIST_M,
                    help="overlap pairing refuses a track farther than this (mean joint "
                         "distance, metres) from every person")
+    p.add_argument("--force", action="store_true",
+                   help="evaluate even when --gt is not the session the result was computed "
+                        "from (its content hash differs from the one in result.json)")
     p.set_defaults(func=run)
+
+
+def _check_session_hash(result_dir: str, gt_dir: str, force: bool) -> None:
+    """Refuse (``InputError``) a --gt that is not the session the result was computed from,
+    unless ``force``."""
+    import logging
+
+    from freecap_graph.export.result import read_manifest
+    from freecap_graph.io.errors import InputError
+    from freecap_graph.pipeline.outputs import session_content_hash
+
+    log = logging.getLogger("freecap.eval")
+    want = read_manifest(result_dir).get("session_sha256")
+    if not isinstance(want, str):
+        log.warning("%s records no session hash (an older result): not checked that --gt %s "
+                    "is its session", result_dir, gt_dir)
+        return
+    got = session_content_hash(gt_dir)
+    if got == want:
+        return
+    msg = (f"content hash {got[:12]} differs from the session the result was computed from "
+           f"({want[:12]}, in result.json)")
+    if not force:
+        raise InputError(gt_dir, "--gt", f"not this result's session: {msg}; --force "
+                                         "evaluates anyway")
+    log.warning("--force: %s: %s", gt_dir, msg)
 
 
 def run(args) -> int:
@@ -45,6 +79,7 @@ def run(args) -> int:
         raise InputError("--max-pair-m", str(args.max_pair_m), "must be a positive distance")
     res = read_result(args.result)
     session = read_session(args.gt, load_scans=False)
+    _check_session_hash(args.result, args.gt, args.force)
     gt = session.ground_truth
     if gt is None:
         raise InputError(args.gt, "ground_truth",

@@ -1,4 +1,10 @@
-"""``freecap run SESSION --mode offline|online --out RESULT_DIR``: the whole pipeline."""
+"""``freecap run SESSION --mode offline|online --out RESULT_DIR``: the whole pipeline.
+
+``--out`` is checked before any work (a folder or a path that can become one, its parent
+writable, holding only a result's files) and locked for the whole run (``.RESULT_DIR.lock``:
+a second run on it exits 2 at once). The result is written whole or not at all; a rerun
+keeps the result it replaces as ``RESULT_DIR.prev`` (``pipeline.outputs``).
+"""
 
 from __future__ import annotations
 
@@ -33,6 +39,9 @@ def register(sub) -> None:
                         "available (default: the cores this process may use)")
     p.add_argument("--scheduler", default=None,
                    help="offline: solve the chunks on this Dask scheduler (tcp://HOST:PORT)")
+    p.add_argument("--allow-outside-paths", action="store_true",
+                   help="let the session's manifest name files outside its folder ('..', "
+                        "absolute paths, symlinks leaving it); refused by default")
     p.set_defaults(func=run)
 
 
@@ -78,27 +87,43 @@ def _run_windows(args, params) -> int:
         raise InputError(args.session, "windows", "no window folders w000, w001, ... inside")
     log = logging.getLogger("freecap.run")
     if args.frontend is None:  # a window without LiDAR people (raw scans only): learned
-        first = read_session(dirs[0], load_scans=False)
+        first = read_session(dirs[0], load_scans=False, allow_outside=args.allow_outside_paths)
         args.frontend = "learned" if first.lidar_people_pending else "standin"
-    raw = args.frontend == "learned"
+    raw, outside = args.frontend == "learned", args.allow_outside_paths
+    import hashlib
+
+    from freecap_graph.pipeline.outputs import session_content_hash
+
     with _chunk_map(args) as map_fn:
-        stitched, results = run_windows((read_session(d, load_scans=raw) for d in dirs),
+        stitched, results = run_windows((read_session(d, load_scans=raw, allow_outside=outside)
+                                         for d in dirs),
                                         params, map_fn, frontend=args.frontend)
+    sha = hashlib.sha256("".join(f"{d.name}:{session_content_hash(d)}\n" for d in dirs)
+                         .encode()).hexdigest()
     if results:
         log.info("%d windows, %d tracks; MPJPE PS %.1f mm, PST %.1f mm", len(results),
                  len(stitched.tracks), stitched.mpjpe_ps_mm, stitched.mpjpe_pst_mm)
     log.info("wrote %s", write_windows_result(stitched, results, args.out,
-                                              Path(args.session).name))
+                                              Path(args.session).name, sha))
     return 0
 
 
 def run(args) -> int:
+    from freecap_graph.io.atomic import check_out_folder, folder_lock
+    from freecap_graph.pipeline.outputs import RESULT_ENTRIES
+
+    args.out = str(check_out_folder(args.out, RESULT_ENTRIES))  # before any work
+    with folder_lock(args.out):
+        return _run(args)
+
+
+def _run(args) -> int:
     from tqdm import tqdm
 
     from freecap_graph.evaluation.session_eval import evaluate_result
     from freecap_graph.io.session import read_session
     from freecap_graph.pipeline.config import load_pipeline_params
-    from freecap_graph.pipeline.outputs import write_result
+    from freecap_graph.pipeline.outputs import session_content_hash, write_result
     from freecap_graph.pipeline.stages import run_pipeline
 
     log = logging.getLogger("freecap.run")
@@ -111,7 +136,9 @@ def run(args) -> int:
         params = dataclasses.replace(params, uncertainty=True)
     from freecap_graph.pipeline.frontends import apply_frontend
 
-    session = read_session(args.session, load_scans=args.frontend == "learned")
+    session = read_session(args.session, load_scans=args.frontend == "learned",
+                           allow_outside=args.allow_outside_paths)
+    sha = session_content_hash(args.session)  # the folder read_session has just checked
     if args.frontend is None:
         args.frontend = "learned" if session.lidar_people_pending else "standin"
         if session.lidar_people_pending:
@@ -135,6 +162,6 @@ def run(args) -> int:
         j = report["joints"]
         log.info("MPJPE PS %.1f mm, PST %.1f mm; camera ATE %.1f cm", j["mpjpe_ps_mm"],
                  j["mpjpe_pst_mm"], report.get("cam_ate_cm", float("nan")))
-    out = write_result(result, session, args.out, report)
+    out = write_result(result, session, args.out, report, session_sha256=sha)
     log.info("wrote %s", out)
     return 0

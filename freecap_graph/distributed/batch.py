@@ -10,8 +10,9 @@ does::
 ``eager_session`` makes the same four calls in this process: the reference the
 distributed result is tested against.
 
-Results go to OUT/<session folder name>/ through ``pipeline.outputs.write_result`` (each
-file atomic, ``result.json`` last). A session whose result is complete (a valid
+Results go to OUT/<session folder name>/ through ``pipeline.outputs.write_result`` (the
+folder whole or not at all, under its lock, with the session's content hash; a redone
+session's old folder is kept as OUT/<name>.prev). A session whose result is complete (a valid
 ``result.json`` for this mode and every file it lists) is skipped; any other is (re)done.
 A session that fails is recorded with its stage and reason, and the batch goes on. A
 worker that dies mid-task loses nothing: the scheduler reruns the tasks it held on other
@@ -130,11 +131,14 @@ def evaluate_session(session: Session, result: PipelineResult) -> dict | None:
 
 
 def write_session_result(result: PipelineResult, session: Session,
-                         result_dir: str | os.PathLike, report: dict | None) -> WriteSummary:
-    """``write_result`` (atomic files, manifest last) and a summary for the batch report."""
-    from freecap_graph.pipeline.outputs import write_result
+                         result_dir: str | os.PathLike, report: dict | None,
+                         session_dir: str | os.PathLike | None = None) -> WriteSummary:
+    """``write_result`` (the folder whole, with ``session_dir``'s content hash when given)
+    and a summary for the batch report."""
+    from freecap_graph.pipeline.outputs import session_content_hash, write_result
 
-    out = write_result(result, session, result_dir, report)
+    sha = session_content_hash(session_dir) if session_dir is not None else None
+    out = write_result(result, session, result_dir, report, session_sha256=sha)
     metrics = None
     if report is not None:
         j = report["joints"]
@@ -150,7 +154,7 @@ def eager_session(job: SessionJob, mode: str = "offline",
     session = load_session(job.session_dir)
     result = run_pipeline(session, mode, params, oracle=oracle)
     report = evaluate_session(session, result)
-    return write_session_result(result, session, job.result_dir, report)
+    return write_session_result(result, session, job.result_dir, report, job.session_dir)
 
 
 def session_graph(job: SessionJob, mode: str = "offline",
@@ -169,7 +173,7 @@ def session_graph(job: SessionJob, mode: str = "offline",
                                    dask_key_name=f"run-{k}")
     report = delayed(evaluate_session)(session, result, dask_key_name=f"evaluate-{k}")
     written = delayed(write_session_result)(result, session, str(job.result_dir), report,
-                                            dask_key_name=f"write-{k}")
+                                            str(job.session_dir), dask_key_name=f"write-{k}")
     return {"read": session, "run": result, "evaluate": report, "write": written}
 
 

@@ -7,6 +7,7 @@ Every error on bad input is an ``InputError`` naming the file and the field.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import re
@@ -229,15 +230,51 @@ def read_associations(path: Path) -> dict[str, tuple[Association, ...]]:
     return out
 
 
+def verify_checksums(root: Path, manifest: dict) -> None:
+    """Check every listed file against the ``sha256`` that ``result.json`` records for it
+    (a result written before checksums were recorded has none, and passes).
+
+    Raises:
+        InputError: a listed file is missing, or its bytes are not the ones the manifest
+            was written with (the folder mixes two runs, or a file was changed since).
+    """
+    sums = manifest.get("sha256")
+    if sums is None:
+        return
+    mpath = root / RESULT_MANIFEST
+    if not isinstance(sums, dict) or not all(isinstance(v, str) for v in sums.values()):
+        raise InputError(mpath, "sha256", "must map each listed file to a hex digest")
+    for rel in manifest["files"]:
+        want = sums.get(rel)
+        if want is None:
+            raise InputError(mpath, "sha256", f"no checksum for listed file {rel!r}")
+        path = root / rel
+        h = hashlib.sha256()
+        try:
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+        except FileNotFoundError:
+            raise InputError(path, "file", "listed in result.json but missing") from None
+        except OSError as e:
+            raise InputError(path, "file", f"cannot read ({e.strerror})") from None
+        if h.hexdigest() != want:
+            raise InputError(path, "sha256", "differs from the checksum in result.json: the "
+                                             "folder mixes files of two runs, or the file was "
+                                             "changed since; rerun freecap run")
+
+
 def read_result(result_dir: str | Path) -> RunResult:
-    """Read and validate a finished result folder.
+    """Read and validate a finished result folder; every listed file must match its
+    checksum in ``result.json`` (``verify_checksums``).
 
     Raises:
         InputError: no ``result.json`` (incomplete run), a malformed manifest, or a listed
-            file that is missing or malformed.
+            file that is missing, malformed or not the one the manifest was written with.
     """
     root = Path(result_dir)
     m = read_manifest(root)
+    verify_checksums(root, m)
     files = list(m["files"])
     listed = set(files)
     people, cameras = [], []

@@ -12,13 +12,22 @@ RESULT_DIR/
   report.json / report.md          metrics (when the session has ground truth), timings, each
                                    camera's path check (``camera_paths``) and ``warnings``
                                    (``evaluation.plausibility``; no ground truth needed)
-  result.json                      manifest of the above; written last (a run is complete
-                                   only when it exists)
+  result.json                      manifest of the above: ``files``, the ``sha256`` of
+                                   each, ``session_sha256`` (``session_content_hash`` of the
+                                   session folder the run read); written last
+
+A result folder is written whole or not at all (``io.atomic.replace_folder``): into a sibling
+``.RESULT_DIR.fc-<hex>.tmp`` folder, renamed into place, one writer at a time (the lock
+``.RESULT_DIR.lock``). A rerun keeps the result it replaces as ``RESULT_DIR.prev`` (one level;
+an older ``.prev`` is removed), so a rerun never destroys a result and a killed rerun leaves
+the old one. An existing folder holding anything but ``RESULT_ENTRIES`` is refused.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +35,27 @@ from scipy.spatial.transform import Rotation
 
 from freecap_graph.core.types import CameraTrajectory
 from freecap_graph.evaluation.plausibility import PlausibilityParams, cameras_plausibility
-from freecap_graph.io.atomic import atomic_savez, atomic_write_text
+from freecap_graph.io.atomic import (
+    atomic_write_bytes,
+    atomic_write_text,
+    npz_bytes,
+    replace_folder,
+)
+from freecap_graph.io.errors import InputError
 from freecap_graph.io.jsonio import to_jsonable
+from freecap_graph.io.session import MANIFEST as SESSION_MANIFEST
+from freecap_graph.io.session import check_camera_id
+from freecap_graph.io.session import read_manifest as read_session_manifest
 from freecap_graph.pipeline.stages import PipelineResult
 
 RESULT_MANIFEST = "result.json"
 RESULT_FORMAT = "freecap-result"
 RESULT_VERSION = 1
+# every name write_result puts in a result folder, and those 'freecap export' / 'freecap
+# view' add by default: a rerun moves a folder of these (only) to RESULT.prev
+RESULT_ENTRIES = frozenset({"people", "cameras", "associations.json", "uncertainty.npz",
+                            "latency.npz", "report.json", "report.md", RESULT_MANIFEST,
+                            "export", "view"})
 
 
 def tum_lines(timestamps_s: np.ndarray, wTc: np.ndarray, valid: np.ndarray) -> str:
@@ -55,6 +78,13 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 0], T
 
 
+def camera_file(camera_id: str, suffix: str) -> str:
+    """``cameras/<id><suffix>``, a camera's file in the result folder; ``InputError``
+    unless the id is a plain file name, so that no camera writes outside the folder
+    (``read_session`` checks the ids already; this guards a session built in code)."""
+    return f"cameras/{check_camera_id(camera_id, 'cameras', 'camera id')}{suffix}"
+
+
 def camera_path_report(trajectories: dict[str, CameraTrajectory],
                        params: PlausibilityParams = PlausibilityParams()) -> dict:
     """The report's ``camera_paths`` (camera id -> path length, peak speed, height range,
@@ -65,13 +95,77 @@ def camera_path_report(trajectories: dict[str, CameraTrajectory],
             "warnings": [f"camera {c.camera_id}: {w}" for c in checks for w in c.warnings]}
 
 
+class _FolderWriter:
+    """Files written into one (temporary) result folder, with the sha256 of each."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.files: list[str] = []
+        self.sha256: dict[str, str] = {}
+
+    def bytes(self, rel: str, data: bytes) -> None:
+        atomic_write_bytes(self.root / rel, data)
+        self.files.append(rel)
+        self.sha256[rel] = hashlib.sha256(data).hexdigest()
+
+    def text(self, rel: str, text: str) -> None:
+        self.bytes(rel, text.encode("utf-8"))
+
+    def savez(self, rel: str, **arrays: np.ndarray) -> None:
+        self.bytes(rel, npz_bytes(True, **arrays))
+
+    def manifest(self, **fields) -> None:
+        """``result.json``, last: the files, their sha256 and ``fields``."""
+        m = {"format": RESULT_FORMAT, "version": RESULT_VERSION, **fields,
+             "files": self.files, "sha256": self.sha256}
+        atomic_write_text(self.root / RESULT_MANIFEST, json.dumps(m, indent=2))
+
+
+def session_content_hash(session_dir: str | Path) -> str:
+    """sha256 (hex) over a session folder's ``session.yaml`` and every file it names (LiDAR
+    people and scans, camera observations, ground truth), streamed; each file enters as
+    its relative path, its size and its bytes, in sorted order.
+
+    Raises:
+        InputError: no readable ``session.yaml``, or a file it names is missing.
+    """
+    root = Path(session_dir)
+    m = read_session_manifest(root)
+    lid = m.get("lidar") if isinstance(m.get("lidar"), dict) else {}
+    named = [lid.get("people"), lid.get("scans"), m.get("ground_truth")]
+    cams = m.get("cameras") if isinstance(m.get("cameras"), list) else []
+    named += [c.get("observations") for c in cams if isinstance(c, dict)]
+    rels = [SESSION_MANIFEST] + sorted({str(r) for r in named if r})
+    h = hashlib.sha256()
+    for rel in rels:
+        path = root / rel
+        try:
+            with open(path, "rb") as f:
+                h.update(f"{rel}\0{os.fstat(f.fileno()).st_size}\0".encode())
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+        except OSError as e:
+            raise InputError(path, "session hash", f"cannot read ({e.strerror})") from None
+    return h.hexdigest()
+
+
 def write_result(result: PipelineResult, session, out_dir: str | Path,
                  report: dict | None = None,
-                 plausibility: PlausibilityParams = PlausibilityParams()) -> Path:
+                 plausibility: PlausibilityParams = PlausibilityParams(),
+                 session_sha256: str | None = None) -> Path:
+    """Write ``result`` to ``out_dir`` whole or not at all (``io.atomic.replace_folder``:
+    a sibling temporary folder renamed into place, under the folder's lock; an existing
+    result is kept as ``out_dir.prev``). ``session_sha256`` (``session_content_hash`` of
+    the session folder) goes into ``result.json``, for ``freecap eval`` to check."""
+    with replace_folder(out_dir, RESULT_ENTRIES) as tmp:
+        _write_result_files(_FolderWriter(tmp), result, session, report, plausibility,
+                            session_sha256)
+    return Path(os.path.abspath(out_dir))
+
+
+def _write_result_files(w: _FolderWriter, result: PipelineResult, session, report,
+                        plausibility: PlausibilityParams, session_sha256: str | None) -> None:
     smpl_fits, uncertainty = result.smpl, result.uncertainty
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    files = []
     J = result.joints
     for p, tid in enumerate(J.track_ids):
         arrays = {"timestamps_s": J.timestamps_s, "joints_w": J.joints_w[p],
@@ -80,49 +174,35 @@ def write_result(result: PipelineResult, session, out_dir: str | Path,
             arrays["joints_newest_w"] = result.joints_newest.joints_w[p]
         if uncertainty is not None and int(tid) in uncertainty:
             arrays["joint_sigma_m"] = uncertainty[int(tid)]
-        rel = f"people/track_{int(tid)}/joints.npz"
-        atomic_savez(out / rel, **arrays)
-        files.append(rel)
+        w.savez(f"people/track_{int(tid)}/joints.npz", **arrays)
         if smpl_fits and int(tid) in smpl_fits:
-            rel = f"people/track_{int(tid)}/amass.npz"
-            atomic_savez(out / rel, **smpl_fits[int(tid)].amass_arrays())
-            files.append(rel)
+            w.savez(f"people/track_{int(tid)}/amass.npz", **smpl_fits[int(tid)].amass_arrays())
     for cid, traj in result.camera_trajectories.items():
         off = result.time_offsets_s.get(cid, 0.0)
-        rel = f"cameras/{cid}.tum"
-        atomic_write_text(out / rel, tum_lines(traj.timestamps_s + off, traj.wTc, traj.valid))
-        files.append(rel)
-        rel = f"cameras/{cid}_all.npz"
-        atomic_savez(out / rel, timestamps_s=traj.timestamps_s, wTc=traj.wTc, valid=traj.valid,
-                     time_offset_s=np.float64(off))
-        files.append(rel)
+        w.text(camera_file(cid, ".tum"),
+               tum_lines(traj.timestamps_s + off, traj.wTc, traj.valid))
+        w.savez(camera_file(cid, "_all.npz"), timestamps_s=traj.timestamps_s, wTc=traj.wTc,
+                valid=traj.valid, time_offset_s=np.float64(off))
     assoc = {cid: [{"lidar_track": int(a.lidar_track), "camera_track": int(a.camera_track),
                     "cost": float(a.cost), "confidence": float(a.confidence)} for a in lst]
              for cid, lst in result.associations.items()}
-    atomic_write_text(out / "associations.json", json.dumps(assoc, indent=2))
-    files.append("associations.json")
+    w.text("associations.json", json.dumps(assoc, indent=2))
     if uncertainty is not None:
-        atomic_savez(out / "uncertainty.npz", track_ids=J.track_ids,
-                     joint_sigma_m=np.stack([uncertainty.get(int(t), np.full(J.joints_w.shape[1:3], np.nan))
-                                             for t in J.track_ids]) if len(J.track_ids) else np.zeros((0, 0, 24)))
-        files.append("uncertainty.npz")
+        nan = np.full(J.joints_w.shape[1:3], np.nan)
+        w.savez("uncertainty.npz", track_ids=J.track_ids,
+                joint_sigma_m=np.stack([uncertainty.get(int(t), nan) for t in J.track_ids])
+                if len(J.track_ids) else np.zeros((0, 0, 24)))
     if result.latency_ms is not None:
-        atomic_savez(out / "latency.npz", latency_ms=result.latency_ms)
-        files.append("latency.npz")
+        w.savez("latency.npz", latency_ms=result.latency_ms)
     rep = {"session": session.name, "mode": result.mode, "timings_s": result.timings_s,
            "graph_stats": to_jsonable(result.graph_stats),
            **camera_path_report(result.camera_trajectories, plausibility)}
     if report:
         rep["metrics"] = report
-    atomic_write_text(out / "report.json", json.dumps(to_jsonable(rep), indent=2))
-    atomic_write_text(out / "report.md", report_markdown(rep))
-    files += ["report.json", "report.md"]
-    manifest = {"format": RESULT_FORMAT, "version": RESULT_VERSION, "session": session.name,
-                "mode": result.mode, "files": files}
-    atomic_write_text(out / RESULT_MANIFEST, json.dumps(manifest, indent=2))
-    return out
-
-
+    w.text("report.json", json.dumps(to_jsonable(rep), indent=2))
+    w.text("report.md", report_markdown(rep))
+    extra = {"session_sha256": session_sha256} if session_sha256 else {}
+    w.manifest(session=session.name, mode=result.mode, **extra)
 
 
 def report_markdown(rep: dict) -> str:
@@ -165,26 +245,28 @@ def _camera_path_row(cid: str, c: dict) -> str:
             f"{f(c['turn_max_deg'], '.0f')} | {'yes' if c['plausible'] else 'NO'} |")
 
 
-def write_windows_result(stitched, results, out_dir: str | Path, name: str = "windows") -> Path:
+def write_windows_result(stitched, results, out_dir: str | Path, name: str = "windows",
+                         session_sha256: str | None = None) -> Path:
     """A stitched long-session result (``pipeline.windows``): per track
     ``people/track_<id>/joints.npz`` (``timestamps_s`` (n,), ``joints_w`` (n, 24, 3) over
     the track's own span, ``valid`` (n,)), per camera ``cameras/<id>.tum`` (valid poses on
     the LiDAR grid), and ``report.json`` / ``report.md`` (MPJPE over each window's owned
-    frames, per-window timings); ``result.json`` lists the files and is written last."""
-    out = Path(out_dir)
-    files = []
+    frames, per-window timings); ``result.json`` lists the files and is written last. The
+    folder is written whole or not at all, as by ``write_result``."""
+    with replace_folder(out_dir, RESULT_ENTRIES) as tmp:
+        _write_windows_files(_FolderWriter(tmp), stitched, results, name, session_sha256)
+    return Path(os.path.abspath(out_dir))
+
+
+def _write_windows_files(w: _FolderWriter, stitched, results, name: str,
+                         session_sha256: str | None) -> None:
     for tid, tr in sorted(stitched.tracks.items()):
         a, J = tr.first_index, tr.joints_w
-        rel = f"people/track_{int(tid)}/joints.npz"
-        (out / rel).parent.mkdir(parents=True, exist_ok=True)
-        atomic_savez(out / rel, timestamps_s=stitched.timestamps_s[a:a + len(J)],
-                     joints_w=J, valid=np.isfinite(J).all((-1, -2)))
-        files.append(rel)
+        w.savez(f"people/track_{int(tid)}/joints.npz",
+                timestamps_s=stitched.timestamps_s[a:a + len(J)], joints_w=J,
+                valid=np.isfinite(J).all((-1, -2)))
     for cid, traj in sorted(stitched.cameras.items()):
-        rel = f"cameras/{cid}.tum"
-        (out / rel).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / rel, tum_lines(traj.timestamps_s, traj.wTc, traj.valid))
-        files.append(rel)
+        w.text(camera_file(cid, ".tum"), tum_lines(traj.timestamps_s, traj.wTc, traj.valid))
     totals: dict[str, float] = {}
     for r in results:
         for k, v in r.timings_s.items():
@@ -198,9 +280,7 @@ def write_windows_result(stitched, results, out_dir: str | Path, name: str = "wi
         rep["metrics"] = {"joints": {"mpjpe_ps_mm": stitched.mpjpe_ps_mm,
                                      "mpjpe_pst_mm": stitched.mpjpe_pst_mm,
                                      "coverage": stitched.coverage}}
-    atomic_write_text(out / "report.json", json.dumps(to_jsonable(rep), indent=2))
-    atomic_write_text(out / "report.md", report_markdown(rep))
-    files += ["report.json", "report.md"]
-    atomic_write_text(out / "result.json", json.dumps({"mode": "offline_windows", "files": files},
-                                                      indent=2))
-    return out
+    w.text("report.json", json.dumps(to_jsonable(rep), indent=2))
+    w.text("report.md", report_markdown(rep))
+    extra = {"session_sha256": session_sha256} if session_sha256 else {}
+    w.manifest(session=name, mode="offline_windows", **extra)
