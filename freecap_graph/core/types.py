@@ -46,13 +46,20 @@ def _check_monotonic(name: str, t: np.ndarray) -> None:
                          f"{t[i + 1]} after {t[i]})")
 
 
+#: a focal length (fx, fy) outside these multiples of the image width is no real camera
+#: (0.1 x: a 157 degree horizontal field of view; 10 x: 5.7 degrees)
+MIN_FOCAL_PER_WIDTH = 0.1
+MAX_FOCAL_PER_WIDTH = 10.0
+
+
 @dataclass(frozen=True)
 class CameraIntrinsics:
     """Pinhole intrinsics with OpenCV distortion.
 
     Attributes:
-        K: (3, 3) float64 calibration matrix, pixels.
-        dist: (5,) float64 OpenCV coefficients (k1, k2, p1, p2, k3); zeros for none.
+        K: (3, 3) float64 calibration matrix, pixels; invertible, focal lengths within
+            ``MIN_FOCAL_PER_WIDTH``-``MAX_FOCAL_PER_WIDTH`` x ``width_px``.
+        dist: (5,) float64 OpenCV coefficients (k1, k2, p1, p2, k3), finite; zeros for none.
         width_px, height_px: image size in pixels.
     """
 
@@ -71,6 +78,16 @@ class CameraIntrinsics:
                              f"fy={self.K[1, 1]}")
         if self.width_px <= 0 or self.height_px <= 0:
             raise ShapeError("image size must be positive")
+        if not np.all(np.isfinite(self.dist)):
+            raise ShapeError("dist: contains NaN or inf")
+        lo, hi = MIN_FOCAL_PER_WIDTH * self.width_px, MAX_FOCAL_PER_WIDTH * self.width_px
+        for name, f in (("fx", self.K[0, 0]), ("fy", self.K[1, 1])):
+            if not lo <= f <= hi:
+                raise ShapeError(f"K: focal length {name}={f:g} px is outside "
+                                 f"{MIN_FOCAL_PER_WIDTH:g}-{MAX_FOCAL_PER_WIDTH:g} x the image "
+                                 f"width ({self.width_px} px)")
+        if not np.linalg.cond(self.K) < 1e12:
+            raise ShapeError(f"K: not invertible (last row {self.K[2].tolist()})")
 
     @property
     def fx(self) -> float:

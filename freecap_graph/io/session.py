@@ -11,11 +11,25 @@ Layout::
 
 Every ``.npz`` is read with ``allow_pickle=False``. Every error on bad input is an
 ``InputError`` naming the file and the field.
+
+A session is confined to its folder: camera ids are file names (``[A-Za-z0-9_.-]+``, not
+``.`` or ``..``), and every path in the manifest must resolve (symlinks followed) inside
+the folder, unless ``read_session(..., allow_outside=True)`` (``--allow-outside-paths``).
+
+Physically impossible content is refused: confidences outside [0, 1], negative point
+counts, coordinates farther than ``MAX_COORD_M`` from the origin (float precision: the
+scans are float32, whose step at 1e5 m is 8 mm; a recording in a geodetic frame must be
+recentred first), and intrinsics the camera model refuses (``CameraIntrinsics``). A
+``rate_hz`` that contradicts the timestamps (more than ``RATE_TOLERANCE`` off the median
+step) is replaced by the timestamps' rate, with a warning.
 """
 
 from __future__ import annotations
 
+import logging
 import math
+import os
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +59,24 @@ from freecap_graph.io.errors import InputError
 FORMAT_NAME = "freecap-session"
 SCHEMA_VERSION = 1
 MANIFEST = "session.yaml"
+
+#: coordinates (LiDAR keypoints and scans, world frame) farther than this are refused, m
+MAX_COORD_M = 1e5
+#: a manifest rate_hz more than this fraction off the timestamps' median step is replaced
+RATE_TOLERANCE = 0.10
+
+_CAMERA_ID = re.compile(r"[A-Za-z0-9_.-]+")
+
+logger = logging.getLogger(__name__)
+
+
+def check_camera_id(camera_id: str, path: str | Path, field: str) -> str:
+    """``camera_id`` if it is a safe file name (``[A-Za-z0-9_.-]+``, not ``.``/``..``): it
+    names ``cameras/<id>.npz`` and the result's files. Else ``InputError(path, field)``."""
+    if not _CAMERA_ID.fullmatch(camera_id) or camera_id in (".", ".."):
+        raise InputError(path, field, f"camera id {camera_id!r} must be letters, digits, "
+                                      "'_', '.', '-' (a file name: no path separators)")
+    return camera_id
 
 
 # --- writing ----------------------------------------------------------------------------
@@ -79,7 +111,7 @@ def write_session(session: Session, out_dir: str | Path) -> Path:
                      offsets=s.offsets, labels=s.labels)
         manifest["lidar"]["scans"] = "lidar/scans.npz"
     for cam in session.cameras:
-        rel = f"cameras/{cam.camera_id}.npz"
+        rel = f"cameras/{check_camera_id(cam.camera_id, out / MANIFEST, 'cameras.id')}.npz"
         p = cam.people
         atomic_savez(out / rel, timestamps_s=p.timestamps_s, track_ids=p.track_ids,
                      keypoints_px=p.keypoints_px, body_pose=p.body_pose)
@@ -193,6 +225,58 @@ def _wrap(path: Path, fn, *args, **kw):
         raise InputError(path, "keypoint_convention", str(e)) from None
 
 
+def _inside(root: Path, rel: Any, mpath: Path, field: str, allow_outside: bool) -> Path:
+    """``root / rel``, refused (``InputError``) unless it resolves inside ``root``: a path
+    with ``..``, an absolute path, or a symlink leaving the folder (``allow_outside``
+    accepts them)."""
+    if not isinstance(rel, str) or not rel:
+        raise InputError(mpath, field, f"must be a relative path, got {rel!r}")
+    path = root / rel
+    if allow_outside:
+        return path
+    real_root = root.resolve()
+    real = path.resolve()
+    if not real.is_relative_to(real_root):
+        lexical = Path(os.path.normpath(real_root / rel))
+        how = "a symlink leads" if lexical.is_relative_to(real_root) else "it resolves"
+        raise InputError(mpath, field, f"{rel!r} is outside the session folder ({how} to "
+                                       f"{real}); --allow-outside-paths allows it")
+    return path
+
+
+def _check_unit_interval(path: Path, field: str, conf: np.ndarray) -> None:
+    """Confidences must lie in [0, 1] (NaN counts as missing)."""
+    bad = np.isfinite(conf) & ((conf < 0) | (conf > 1))
+    if bad.any():
+        v = conf[bad]
+        raise InputError(path, field, f"confidences must be in [0, 1]; {int(bad.sum())} are "
+                                      f"not (from {float(v.min()):g} to {float(v.max()):g})")
+
+
+def _check_coords(path: Path, field: str, xyz: np.ndarray) -> None:
+    """World coordinates must lie within ``MAX_COORD_M`` of the origin (NaN: absent)."""
+    if np.isinf(xyz).any():
+        raise InputError(path, field, "contains inf")
+    far = float(np.nanmax(np.abs(xyz))) if xyz.size and not np.isnan(xyz).all() else 0.0
+    if far > MAX_COORD_M:
+        raise InputError(path, field, f"coordinates up to {far:.3g} m from the origin; at most "
+                                      f"{MAX_COORD_M:g} m is supported (float precision): "
+                                      "recentre the world frame")
+
+
+def _checked_rate(rate_hz: float, t: np.ndarray, mpath: Path, field: str) -> float:
+    """The manifest's ``rate_hz``, or the timestamps' rate (1 / median step) with a warning
+    when the two differ by more than ``RATE_TOLERANCE``."""
+    if len(t) < 2:
+        return rate_hz
+    measured = 1.0 / float(np.median(np.diff(t)))
+    if abs(measured - rate_hz) > RATE_TOLERANCE * rate_hz:
+        logger.warning("%s: %s is %g Hz but the timestamps' median step gives %.4g Hz; "
+                       "using %.4g Hz", mpath, field, rate_hz, measured, measured)
+        return measured
+    return rate_hz
+
+
 def read_manifest(session_dir: str | Path) -> dict:
     """The checked header of a session's manifest (format, schema version, units).
 
@@ -245,7 +329,11 @@ def _read_intrinsics(ci: dict, mpath: Path, prefix: str) -> CameraIntrinsics:
     w, h = _req(intr, "width_px", mpath, p), _req(intr, "height_px", mpath, p)
     if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
         raise InputError(mpath, p + "width_px/height_px", f"must be positive integers ({w}, {h})")
-    return CameraIntrinsics(K, dist, w, h)
+    try:
+        return CameraIntrinsics(K, dist, w, h)
+    except ShapeError as e:
+        field, _, reason = str(e).partition(": ")
+        raise InputError(mpath, p + field, reason) from None
 
 
 def _rate(d: dict, mpath: Path, field: str) -> float:
@@ -266,12 +354,16 @@ def read_camera_observations(path: str | Path, convention: str | None = None) ->
     if convention not in CONVENTIONS:
         raise InputError(path, "keypoint_convention",
                          f"unknown convention {convention!r}; known: {sorted(CONVENTIONS)}")
-    return _wrap(path, CameraPeople, o["timestamps_s"], o["track_ids"], o["keypoints_px"],
-                 convention, o["body_pose"])
+    people = _wrap(path, CameraPeople, o["timestamps_s"], o["track_ids"], o["keypoints_px"],
+                   convention, o["body_pose"])
+    _check_unit_interval(path, "keypoints_px", people.keypoints_px[..., 2])
+    return people
 
 
-def read_session(session_dir: str | Path, *, load_scans: bool = True) -> Session:
-    """Read and validate a session folder. Raises ``InputError`` on any malformed input."""
+def read_session(session_dir: str | Path, *, load_scans: bool = True,
+                 allow_outside: bool = False) -> Session:
+    """Read and validate a session folder. Raises ``InputError`` on any malformed input,
+    and on a manifest path that leaves the folder unless ``allow_outside`` (see module)."""
     root = Path(session_dir)
     m = read_manifest(root)
     mpath = root / MANIFEST
@@ -287,17 +379,24 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True) -> Session
                                          "(raw sweeps, for the learned front-end)")
     scans = None
     if (load_scans or pending) and lid.get("scans"):
-        spath = root / lid["scans"]
+        spath = _inside(root, lid["scans"], mpath, "lidar.scans", allow_outside)
         s = _load_npz(spath, "lidar.scans")
         scans = _wrap(spath, LidarScans, s["timestamps_s"], s["points_w"], s["offsets"],
                       s["labels"])
+        _check_coords(spath, "points_w", scans.points_w)
     if pending:  # a raw recording: the learned front-end computes the people from the scans
         lp = LidarPeople.empty(scans.timestamps_s)
     else:
-        ppath = root / lid["people"]
+        ppath = _inside(root, lid["people"], mpath, "lidar.people", allow_outside)
         z = _load_npz(ppath, "lidar.people")
         lp = _wrap(ppath, LidarPeople, z["timestamps_s"], z["track_ids"], z["keypoints_w"],
                    z["keypoint_conf"], z["body_pose"], z["num_points"])
+        _check_unit_interval(ppath, "keypoint_conf", lp.keypoint_conf)
+        if lp.num_points.size and lp.num_points.min() < 0:
+            raise InputError(ppath, "num_points", f"point counts must be >= 0, got "
+                                                  f"{int(lp.num_points.min())}")
+        _check_coords(ppath, "keypoints_w", lp.keypoints_w)
+    lrate = _checked_rate(lrate, lp.timestamps_s, mpath, "lidar.rate_hz")
     cams = []
     cam_list = m.get("cameras") or []
     if not isinstance(cam_list, list):
@@ -305,7 +404,7 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True) -> Session
     seen = set()
     for i, ci in enumerate(cam_list):
         prefix = f"cameras[{i}]."
-        cid = str(_req(ci, "id", mpath, prefix))
+        cid = check_camera_id(str(_req(ci, "id", mpath, prefix)), mpath, prefix + "id")
         if cid in seen:
             raise InputError(mpath, prefix + "id", f"duplicate camera id {cid!r}")
         seen.add(cid)
@@ -314,11 +413,18 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True) -> Session
             raise InputError(mpath, prefix + "keypoint_convention",
                              f"unknown convention {conv!r}; known: {sorted(CONVENTIONS)}")
         intr = _read_intrinsics(ci, mpath, prefix)
-        people = read_camera_observations(root / _req(ci, "observations", mpath, prefix), conv)
-        cams.append(CameraStream(cid, intr, people, _rate(ci, mpath, prefix.rstrip("."))))
+        opath = _inside(root, _req(ci, "observations", mpath, prefix), mpath,
+                        prefix + "observations", allow_outside)
+        if not opath.is_file():
+            raise InputError(opath, prefix + "observations", "file not found")
+        people = read_camera_observations(opath, conv)
+        rate = _checked_rate(_rate(ci, mpath, prefix.rstrip(".")), people.timestamps_s, mpath,
+                             prefix + "rate_hz")
+        cams.append(CameraStream(cid, intr, people, rate))
     gt = None
     if m.get("ground_truth"):
-        gt = _read_ground_truth(root / m["ground_truth"], [c.camera_id for c in cams])
+        gpath = _inside(root, m["ground_truth"], mpath, "ground_truth", allow_outside)
+        gt = _read_ground_truth(gpath, [c.camera_id for c in cams])
     rec = _read_recording(m["recording"], mpath) if m.get("recording") else None
     return Session(str(m.get("name", root.name)), lrate, lp, tuple(cams), scans, gt,
                    lidar_people_pending=pending, recording=rec)

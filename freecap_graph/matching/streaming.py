@@ -183,11 +183,19 @@ class StreamingPCM:
         convention: 2D keypoint convention of its people (e.g. ``coco17``).
         params: PCM parameters (default ``PcmParams()``).
         body_model: body model for OptMatch's body-pose error (default: loaded on use).
+        end_s: the stream's last camera time (camera clock) when known in advance (a
+            recorded session). A clock-offset window that could not close before it is
+            cut to half of the camera frames, with a warning; None (a live stream): the
+            window is ``timing.offset_window_s``, and a stream that ends before it closed
+            says so at ``summary``.
     """
 
     def __init__(self, camera_id: str, intrinsics: CameraIntrinsics, convention: str,
-                 params: PcmParams | None = None, body_model=None) -> None:
+                 params: PcmParams | None = None, body_model=None,
+                 end_s: float | None = None) -> None:
         self.params = params or PcmParams()
+        self.end_s = end_s
+        self._window_s: float | None = None
         get_convention(convention)
         self.camera_id = camera_id
         self.convention = convention
@@ -273,6 +281,12 @@ class StreamingPCM:
         end; ``finish`` re-decides on every frame, which costs seconds per camera on a
         minute of stream). Background work still running is waited for and discarded."""
         self.close()
+        if self._offset is None and self._pending:
+            logger.warning("%s: the stream ended after %.1f s of camera frames, before the "
+                           "clock-offset window (timing.offset_window_s = %g s) closed: no "
+                           "clock offset and no online poses", self.camera_id,
+                           self._pending[-1][0] - self._pending[0][0],
+                           self.params.timing.offset_window_s)
         off = self._offset
         return StreamSummary(self.camera_id, self._assoc,
                              float(off.offset_s) if off is not None else 0.0)
@@ -305,7 +319,7 @@ class StreamingPCM:
             return True
         if not self._pending:
             return False
-        end = self._pending[0][0] + tp.offset_window_s
+        end = self._pending[0][0] + self._offset_window_s()
         t_l = self._lidar.times
         if not final:
             if not self._pending[-1][0] > end:
@@ -331,6 +345,22 @@ class StreamingPCM:
         est = job.result()
         self._set_offset(est if est is not None else self._offset_estimator(end)[0]())
         return True
+
+    def _offset_window_s(self) -> float:
+        """``timing.offset_window_s``, or half the camera frames' span where ``end_s`` says
+        the window would not close (a LiDAR frame covering it arrived) before the end."""
+        if self._window_s is None:
+            tp = self.params.timing
+            t0, w = self._pending[0][0], tp.offset_window_s
+            if self.end_s is not None and t0 + w + tp.max_offset_s + tp.max_interp_span_s \
+                    >= self.end_s:
+                w = max(0.0, (self.end_s - t0) / 2)
+                logger.warning("%s: %.1f s of camera frames are too short for the clock-offset "
+                               "window (timing.offset_window_s = %g s): the offset is "
+                               "estimated on the first %.1f s", self.camera_id,
+                               self.end_s - t0, tp.offset_window_s, w)
+            self._window_s = w
+        return self._window_s
 
     def _offset_estimator(self, end: float):
         """The clock-offset estimate on the camera frames up to ``end`` and every LiDAR
