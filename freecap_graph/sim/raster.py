@@ -214,9 +214,10 @@ def _noise(rng: np.random.Generator, shape: tuple[int, int], scales: tuple[int, 
     out = np.zeros(shape, np.float32)
     for k, s in enumerate(scales):
         small = rng.uniform(-1, 1, (max(2, shape[0] // s), max(2, shape[1] // s)))
-        out += cv2.resize(small.astype(np.float32), shape[::-1],
-                          interpolation=cv2.INTER_CUBIC) / (k + 1)
-    return out / sum(1 / (k + 1) for k in range(len(scales)))
+        out += cv2.resize((small / (k + 1)).astype(np.float32), shape[::-1],
+                          interpolation=cv2.INTER_LINEAR)
+    out *= 1.0 / sum(1 / (k + 1) for k in range(len(scales)))
+    return out
 
 
 def make_backdrop(area_center_m, area_size_m, rng: np.random.Generator, *,
@@ -233,35 +234,32 @@ def make_backdrop(area_center_m, area_size_m, rng: np.random.Generator, *,
     hi = np.maximum(c + s / 2, 0.0) + margin_m
     far = far_scale * texel_m
     cols, rows = (np.ceil((hi - lo) / far).astype(int) * far_scale)
-    n = _noise(rng, (rows, cols), (512, 96, 24, 6))
-    grain = rng.uniform(-1, 1, (rows, cols)).astype(np.float32)
-    x = lo[0] + texel_m * np.arange(cols, dtype=np.float32)
-    y = lo[1] + texel_m * np.arange(rows, dtype=np.float32)
-    court_lo, court_hi = c - s / 2 - 2.0, c + s / 2 + 2.0
-    in_x = (x >= court_lo[0]) & (x <= court_hi[0])
-    in_y = (y >= court_lo[1]) & (y <= court_hi[1])
-    court = in_y[:, None] & in_x[None, :]
+    shade = 1.0 + 0.22 * _noise(rng, (rows, cols), (512, 96, 24, 6))
+    shade += rng.normal(0.0, 0.05, (rows, cols)).astype(np.float32)
     img = np.empty((rows, cols, 3), np.float32)
-    img[:] = _GRASS_BGR
-    img *= (1.0 + 0.22 * n + 0.10 * grain)[..., None]
-    court_col = _COURT_BGR * (1.0 + 0.06 * n[court] + 0.05 * grain[court])[:, None]
-    img[court] = court_col
-    # court lines: boundary, centre line, centre circle, two keys (8 cm wide)
-    w = 0.08
+    img[:] = _GRASS_BGR.astype(np.float32)
+
+    def texel(xy_m) -> tuple[int, int]:
+        return tuple(int(round(q)) for q in (np.asarray(xy_m) - lo) / texel_m)
+
+    court_lo, court_hi = c - s / 2 - 2.0, c + s / 2 + 2.0
+    (x0, y0), (x1, y1) = texel(court_lo), texel(court_hi)
+    img[y0:y1 + 1, x0:x1 + 1] = _COURT_BGR.astype(np.float32)
+    shade[y0:y1 + 1, x0:x1 + 1] = 1.0 + 0.3 * (shade[y0:y1 + 1, x0:x1 + 1] - 1.0)
+    img *= shade[..., None]
+    # court lines, 8 cm wide: boundary, centre line, centre circle, a key at each end
+    lines = np.zeros((rows, cols), np.uint8)
+    width = max(1, int(round(0.08 / texel_m)))
     inner_lo, inner_hi = court_lo + 1.0, court_hi - 1.0
-    X, Y = x[None, :], y[:, None]
-    on_rect = ((np.abs(X - inner_lo[0]) < w / 2) | (np.abs(X - inner_hi[0]) < w / 2)) & \
-              (Y >= inner_lo[1]) & (Y <= inner_hi[1])
-    on_rect |= ((np.abs(Y - inner_lo[1]) < w / 2) | (np.abs(Y - inner_hi[1]) < w / 2)) & \
-               (X >= inner_lo[0]) & (X <= inner_hi[0])
     mid = (inner_lo + inner_hi) / 2
-    on_rect |= (np.abs(X - mid[0]) < w / 2) & (Y >= inner_lo[1]) & (Y <= inner_hi[1])
-    r = np.hypot(X - mid[0], Y - mid[1])
-    on_rect |= np.abs(r - 1.8) < w / 2
-    for end in (inner_lo[0], inner_hi[0]):
-        key_r = np.hypot(X - end, Y - mid[1])
-        on_rect |= (np.abs(key_r - 6.0) < w / 2) & (np.abs(X - end) < 6.0)
-    img[on_rect] = _LINE_BGR * (1.0 + 0.04 * grain[on_rect])[:, None]
+    cv2.rectangle(lines, texel(inner_lo), texel(inner_hi), 255, width)
+    cv2.line(lines, texel([mid[0], inner_lo[1]]), texel([mid[0], inner_hi[1]]), 255, width)
+    cv2.circle(lines, texel(mid), int(round(1.8 / texel_m)), 255, width)
+    r_key = int(round(6.0 / texel_m))
+    cv2.ellipse(lines, texel([inner_lo[0], mid[1]]), (r_key, r_key), 0, -90, 90, 255, width)
+    cv2.ellipse(lines, texel([inner_hi[0], mid[1]]), (r_key, r_key), 0, 90, 270, 255, width)
+    on = lines > 0
+    img[on] = _LINE_BGR.astype(np.float32)
     near = np.clip(img, 0, 255).astype(np.uint8)
     far_img = cv2.resize(near, (cols // far_scale, rows // far_scale),
                          interpolation=cv2.INTER_AREA)
@@ -356,14 +354,11 @@ def _draw_background(img: np.ndarray, wTc: np.ndarray, K: np.ndarray, bd: Backdr
 
 def _draw_shadows(img: np.ndarray, cTw: np.ndarray, K: np.ndarray,
                   centers_xy_m: np.ndarray, radius_m: float) -> None:
-    """Soft dark discs on the ground under each person."""
-    if len(centers_xy_m) == 0:
-        return
+    """Soft dark discs on the ground under each person (blurred in their bounding box)."""
     H, W = img.shape[:2]
-    mask = np.zeros((H, W), np.uint8)
     ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
     ring = np.stack([np.cos(ang), np.sin(ang)], 1) * radius_m
-    drawn = False
+    polys = []
     for cxy in centers_xy_m:
         p = np.column_stack([cxy + ring, np.zeros(len(ring))])
         pc = p @ cTw[:3, :3].T + cTw[:3, 3]
@@ -373,15 +368,22 @@ def _draw_shadows(img: np.ndarray, cTw: np.ndarray, K: np.ndarray,
         if uv[:, 0].max() < 0 or uv[:, 0].min() >= W or uv[:, 1].max() < 0 \
                 or uv[:, 1].min() >= H:
             continue
-        pts = np.round(uv * (1 << _SUBPIXEL_BITS)).astype(np.int32)
-        cv2.fillConvexPoly(mask, pts, 255, cv2.LINE_8, _SUBPIXEL_BITS)
-        drawn = True
-    if not drawn:
+        polys.append(uv)
+    if not polys:
         return
     sigma = max(1.0, 0.004 * W)
+    pad = int(np.ceil(3 * sigma))
+    allp = np.concatenate(polys)
+    x0, y0 = np.maximum(np.floor(allp.min(0)).astype(int) - pad, 0)
+    x1, y1 = np.minimum(np.ceil(allp.max(0)).astype(int) + pad + 1, [W, H])
+    mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    for uv in polys:
+        pts = np.round((uv - [x0, y0]) * (1 << _SUBPIXEL_BITS)).astype(np.int32)
+        cv2.fillConvexPoly(mask, pts, 255, cv2.LINE_8, _SUBPIXEL_BITS)
     mask = cv2.GaussianBlur(mask, (0, 0), sigma)
-    dark = 1.0 - 0.45 * mask.astype(np.float32)[..., None] / 255.0
-    img[:] = (img.astype(np.float32) * dark).astype(np.uint8)
+    dark = 1.0 - 0.45 / 255.0 * mask.astype(np.float32)[..., None]
+    roi = img[y0:y1, x0:x1]
+    roi[:] = (roi * dark).astype(np.uint8)
 
 
 def render_view(wTc: np.ndarray, K: np.ndarray, width_px: int, height_px: int,
@@ -432,7 +434,7 @@ def render_view(wTc: np.ndarray, K: np.ndarray, width_px: int, height_px: int,
     lim = 4.0 * max(width_px, height_px)                      # cv2's fixed-point range
     uv = np.clip(uv[inside][order], -lim, lim)
     pts = np.round(uv * (1 << _SUBPIXEL_BITS)).astype(np.int32)
-    cols = np.round(colour[inside][order]).tolist()
+    cols = colour[inside][order].astype(np.int32).tolist()
     fill = cv2.fillConvexPoly
     for p, c in zip(pts, cols):
         fill(img, p, c, cv2.LINE_8, _SUBPIXEL_BITS)

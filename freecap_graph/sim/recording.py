@@ -145,17 +145,25 @@ def sweep_file_name(stamp_s: float) -> str:
 # --- rendering --------------------------------------------------------------------------
 
 @dataclass(frozen=True)
-class _Look:
-    """What every frame of a recording shares: meshes, outfits, backdrop."""
+class RecordingLook:
+    """What every frame of a recording shares.
+
+    Attributes:
+        model: the body model; mesh: its decimated render mesh.
+        person_albedo: per person, (Fr, 3) face colours (its outfit).
+        clutter: the clutter objects as surfaces.
+        backdrop: ground, sky and skyline.
+    """
 
     model: object
     mesh: raster.BodyRenderMesh
-    person_albedo: tuple[np.ndarray, ...]            # per person (Fr, 3)
+    person_albedo: tuple[np.ndarray, ...]
     clutter: tuple[raster.Surface, ...]
     backdrop: raster.Backdrop
 
 
-def _make_look(params: SceneParams, scene: Scene, model, seed: int) -> _Look:
+def make_look(params: SceneParams, scene: Scene, model, seed: int) -> RecordingLook:
+    """Meshes, outfits (``rng_stream(seed, "recording", ...)``) and backdrop of a scene."""
     mesh = raster.decimate_body_mesh(model, params.recording.mesh_cell_m)
     albedo = tuple(raster.random_outfit(rng_stream(seed, "recording", "outfit",
                                                    p.person_id)).face_albedo(mesh)
@@ -168,11 +176,12 @@ def _make_look(params: SceneParams, scene: Scene, model, seed: int) -> _Look:
         clutter.append(raster.Surface(v, f, np.tile(colour, (len(f), 1))))
     bd = raster.make_backdrop(params.people.area_center_m, params.people.area_size_m,
                               rng_stream(seed, "recording", "backdrop"))
-    return _Look(model, mesh, albedo, tuple(clutter), bd)
+    return RecordingLook(model, mesh, albedo, tuple(clutter), bd)
 
 
-def render_frames(look: _Look, scene: Scene, cam: SimCamera, intr: CameraIntrinsics,
-                  frames: range | None = None, timing: list | None = None):
+def render_frames(look: RecordingLook, scene: Scene, cam: SimCamera,
+                  intr: CameraIntrinsics, frames: range | None = None,
+                  timing: list | None = None):
     """Yield (H, W, 3) uint8 BGR images of ``cam`` at its frames ``frames`` (all by default).
 
     ``timing``, if given, gets the seconds spent rendering each frame appended.
@@ -199,9 +208,9 @@ def render_frames(look: _Look, scene: Scene, cam: SimCamera, intr: CameraIntrins
             yield img
 
 
-def _write_camera_video(look: _Look, scene: Scene, cam: SimCamera, intr: CameraIntrinsics,
-                        path: Path, stamps_s: np.ndarray, progress: Progress | None
-                        ) -> float:
+def _write_camera_video(look: RecordingLook, scene: Scene, cam: SimCamera,
+                        intr: CameraIntrinsics, path: Path, stamps_s: np.ndarray,
+                        progress: Progress | None) -> float:
     """Render and encode one camera's video; the mean render seconds per frame."""
     from freecap_graph.io.video import write_video
 
@@ -317,7 +326,7 @@ def write_recording(result, params: SceneParams, seed: int, out_dir: str | Path,
             for c in cams}
     for c in cams:
         write_intrinsics_yaml(out / "calib" / f"{c.camera_id}.yaml", intr[c.camera_id])
-    look = _make_look(params, result.scene, model if model is not None else _model(), seed)
+    look = make_look(params, result.scene, model if model is not None else _model(), seed)
     (out / "videos").mkdir()
     n = max(1, min(len(cams), workers or usable_cores()))
     per_frame = fork_map(n)(
