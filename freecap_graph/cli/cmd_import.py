@@ -33,7 +33,8 @@ def run(args) -> int:
     def progress(stage: str, done: int, total: int) -> None:
         bar = bars.get(stage)
         if bar is None:
-            bar = bars[stage] = tqdm(total=total, desc=f"import {stage}", unit="sweep",
+            bar = bars[stage] = tqdm(total=total, desc=f"import {stage}",
+                                     unit="sweep" if stage == "lidar" else "frame",
                                      disable=quiet)
         bar.update(done - bar.n)
 

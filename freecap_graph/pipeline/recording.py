@@ -113,18 +113,58 @@ def read_scans(manifest: RecordingManifest, progress: Progress | None = None
     return scans, info, rep
 
 
-def _keypoint_people(spec: CameraSpec, manifest: RecordingManifest, frame_times: np.ndarray,
-                     width_px: int, height_px: int) -> tuple[CameraPeople, str]:
-    """2D keypoint tracks of one camera from ``spec.keypoints`` on the video's frame times."""
+def detect_camera_people(spec: CameraSpec, manifest: RecordingManifest, frames,
+                         progress: Progress | None = None) -> CameraPeople:
+    """2D people of one camera found by the multi-person detector (``frontend.detect2d``)
+    on every frame of ``frames`` (an ``io.video.CameraFrames``), stamped with its times.
+
+    Raises:
+        InputError: the detector is not installed (``make detect-setup``).
+    """
+    from freecap_graph.frontend.detect2d import (
+        DetectorUnavailableError,
+        Frame,
+        MediaPipePoseLandmarker,
+        detect_people,
+    )
+
+    try:
+        est = MediaPipePoseLandmarker()
+    except DetectorUnavailableError as e:
+        raise InputError(manifest.path, f"cameras[{manifest.cameras.index(spec)}].keypoints",
+                         f"camera {spec.camera_id!r} has no 2D keypoints and the detector is "
+                         f"not available ({e}): run 'make detect-setup', or name keypoints "
+                         "computed elsewhere (OpenPose JSON, COCO results, a detect2d .npz)"
+                         ) from None
+    t = frames.timestamps_s
+    done = [0]
+
+    def tick() -> None:
+        done[0] += 1
+        if progress:
+            progress(f"detect {spec.camera_id}", done[0], len(t))
+
+    it = (Frame(i, f"frame_{i}", float(t[i]), img) for i, img in frames.frames())
+    try:
+        res = detect_people(it, est, _rate_hz(t, frames.source, "timestamps"), progress=tick)
+    finally:
+        close = getattr(est, "close", None)
+        if close:
+            close()
+    return res.detections.people
+
+
+def _keypoint_people(spec: CameraSpec, manifest: RecordingManifest, frames,
+                     progress: Progress | None = None) -> tuple[CameraPeople, str]:
+    """2D keypoint tracks of one camera on the video's frame times: from ``spec.keypoints``,
+    or found by the detector when the manifest names none."""
     from freecap_graph.frontend.tracks2d import link_detections, load_tracks2d_params
     from freecap_graph.io.keypoints2d import read_coco_results, read_openpose_folder
 
-    where = f"cameras[{manifest.cameras.index(spec)}].keypoints"
+    frame_times = frames.timestamps_s
     if spec.keypoints is None:
-        raise InputError(manifest.path, where,
-                         f"camera {spec.camera_id!r} has no 2D keypoints: detect them with "
-                         f"'freecap detect2d {spec.source} --out {spec.camera_id}.npz' and name "
-                         "the file here (or give OpenPose JSON / COCO results)")
+        people = detect_camera_people(spec, manifest, frames, progress)
+        return people, f"detected ({len(people.track_ids)} tracks)"
     path = Path(spec.keypoints)
     path = path if path.is_absolute() else manifest.base / path
     if path.suffix == ".npz":
@@ -153,7 +193,7 @@ def _no_body_pose(people: CameraPeople) -> CameraPeople:
     return dataclasses.replace(people, body_pose=np.full((M, F, NUM_BODY_POSE_JOINTS, 3), np.nan))
 
 
-def read_cameras(manifest: RecordingManifest
+def read_cameras(manifest: RecordingManifest, progress: Progress | None = None
                  ) -> tuple[tuple[CameraStream, ...], tuple[CameraSource, ...], tuple[str, ...]]:
     """Each camera's stream (intrinsics, 2D tracks), its source record and a summary line."""
     from freecap_graph.io.intrinsics import load_intrinsics
@@ -165,8 +205,7 @@ def read_cameras(manifest: RecordingManifest
         t = frames.timestamps_s
         rate = _rate_hz(t, frames.source, "timestamps")
         intr = load_intrinsics(spec.intrinsics, frames.width_px, frames.height_px, manifest.base)
-        people, kp_source = _keypoint_people(spec, manifest, t, frames.width_px,
-                                             frames.height_px)
+        people, kp_source = _keypoint_people(spec, manifest, frames, progress)
         streams.append(CameraStream(spec.camera_id, intr.intrinsics, _no_body_pose(people),
                                     rate))
         sources.append(CameraSource(spec.camera_id, str(frames.source), frames.time_source,
@@ -181,7 +220,7 @@ def import_recording(manifest: RecordingManifest, progress: Progress | None = No
                      ) -> tuple[Session, ImportReport]:
     """The session of a recording (module docs) and what the import found."""
     scans, info, rep = read_scans(manifest, progress)
-    cams, sources, lines = read_cameras(manifest)
+    cams, sources, lines = read_cameras(manifest, progress)
     info = dataclasses.replace(info, cameras=sources)
     gt = None
     if manifest.ground_truth:

@@ -6,6 +6,7 @@ through the learned front-end."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -120,7 +121,9 @@ def _bad(root: Path, tmp_path: Path, edit) -> str:
 @pytest.mark.parametrize("edit,expect", [
     (lambda m: m.update(version=9), "version"),
     (lambda m: m["lidar"].update(sauce="x"), "lidar.sauce: unknown key"),
-    (lambda m: m["cameras"][0].pop("keypoints"), "freecap detect2d"),
+    pytest.param(lambda m: m["cameras"][0].pop("keypoints"), "make detect-setup",
+                 marks=pytest.mark.skipif(importlib.util.find_spec("mediapipe") is not None,
+                                          reason="with the detector installed it detects")),
     (lambda m: m["cameras"][1].update(id=m["cameras"][0]["id"]), "duplicate camera id"),
     (lambda m: m["lidar"].update(source="nowhere"), "nowhere: source: not found"),
 ])
