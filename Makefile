@@ -45,4 +45,4 @@ $(DETECT_STAMP): $(STAMP) scripts/build_pose_bundle.py
 	@touch $(DETECT_STAMP)
 
 clean:
-	rm -rf $(VENV) $(DETECT_VENV) demo_out
+	rm -rf $(VENV) demo_out
