@@ -27,7 +27,9 @@ def register(sub) -> None:
                                      "given scheduler)")
     p.add_argument("sessions", nargs="+", metavar="SESSIONS_GLOB",
                    help="session folders or glob patterns (quote them: 'data/*')")
-    p.add_argument("--out", required=True, help="results folder: one sub-folder per session")
+    p.add_argument("--out", required=True,
+                   help="results folder: one sub-folder per session (a redone one's old "
+                        "folder is kept as NAME.prev)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://HOST:PORT); default: a "
                                        "local cluster")
     p.add_argument("--workers", type=int,

@@ -29,7 +29,9 @@ from pathlib import Path
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="simulate a scene, run offline + online, print a summary")
-    p.add_argument("--out", default="demo_out")
+    p.add_argument("--out", default="demo_out",
+                   help="the demo's folder, written whole; a rerun keeps the one it "
+                        "replaces as OUT.prev")
     p.add_argument("--persons", type=int, default=6)
     p.add_argument("--cameras", type=int, default=2)
     p.add_argument("--seconds", type=float, default=20.0)

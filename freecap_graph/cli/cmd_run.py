@@ -17,7 +17,9 @@ def register(sub) -> None:
     p.add_argument("session", help="session folder")
     p.add_argument("--mode", choices=("offline", "online"), default="offline")
     p.add_argument("--config", default=None, help="pipeline YAML (default configs/pipeline/default.yaml)")
-    p.add_argument("--out", required=True, help="result folder")
+    p.add_argument("--out", required=True,
+                   help="result folder, written whole; a rerun keeps the one it replaces as "
+                        "OUT.prev")
     p.add_argument("--uncertainty", action="store_true",
                    help="offline: per-joint marginal sigma (conditional on the cameras; slow, "
                         "about 10 ms per person-frame here)")
