@@ -14,9 +14,9 @@ fit:
   point_huber_k: 1.5          # Huber threshold, in sigmas
   max_points_per_frame: 48    # even subsample of a person's points
   num_surface_vertices: 1000  # coarse vertices of the nearest-vertex search (match: full mesh)
-  sigma_rot_accel_deg_s2: 1500.0  # angular acceleration of every local rotation; <= 0: off
-  sigma_trans_accel_m_s2: 15.0    # root translation acceleration; <= 0: off
-  prior_sigma_scale: 1.0      # x the learned pose-prior sigmas; <= 0: no pose prior
+  sigma_rot_accel_deg_s2: 1500.0  # angular acceleration of every local rotation; 0: off
+  sigma_trans_accel_m_s2: 15.0    # root translation acceleration; 0: off
+  prior_sigma_scale: 1.0      # x the learned pose-prior sigmas; 0: no pose prior
   prior_min_sigma_deg: 4.0    # floor of every pose-prior sigma
   beta_prior_sigma: 1.0       # shape prior, in population standard deviations
   max_iters: 12               # Levenberg-Marquardt iterations

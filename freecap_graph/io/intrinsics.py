@@ -224,5 +224,7 @@ def _finish(path: Path, K: np.ndarray, dist: np.ndarray, size: tuple[float, floa
     try:
         intr = CameraIntrinsics(K, dist, int(width_px), int(height_px))
     except ShapeError as e:
-        raise InputError(path, "K", str(e).removeprefix("K: ")) from None
+        field, _, reason = str(e).partition(": ")
+        field = field if field in ("K", "dist") and reason else "K"
+        raise InputError(path, field, reason or str(e)) from None
     return LoadedIntrinsics(intr, False, source)

@@ -109,7 +109,11 @@ class _CameraFeed:
                                                                    retain_all_frames=False))
         self.cam, self.lp, self.graph = cam, lp, graph
         self.cid = cam.camera_id
-        self.spcm = StreamingPCM(cam.camera_id, cam.intrinsics, cam.people.convention, pp)
+        t_cam = cam.people.timestamps_s
+        # a recorded stream's end is known: a session shorter than the clock-offset window
+        # gets a shorter window instead of no camera at all (matching.streaming)
+        self.spcm = StreamingPCM(cam.camera_id, cam.intrinsics, cam.people.convention, pp,
+                                 end_s=float(t_cam[-1]) if len(t_cam) else None)
         # OptMatch's body model now, not at the first OptMatch frame mid-stream (a 0.15 s
         # stall there; loaded once per process and inherited by the matcher processes)
         self.spcm.core.body_joints()
