@@ -5,6 +5,7 @@ bright dot, so that every coordinate is known."""
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 
 import cv2
@@ -128,7 +129,8 @@ def test_cli_writes_a_session_camera_file(images, boxes_file, tmp_path, monkeypa
     # the file is a valid camera of a session
     s = write_session(make_random_session(cams=1), tmp_path / "sess")
     m = yaml.safe_load((s / "session.yaml").read_text())
-    m["cameras"][0].update(keypoint_convention="blazepose33", observations=str(npz))
+    shutil.copy(npz, s / "cameras" / "camX.npz")      # a session's files live inside it
+    m["cameras"][0].update(keypoint_convention="blazepose33", observations="cameras/camX.npz")
     (s / "session.yaml").write_text(yaml.safe_dump(m))
     cam = read_session(s).cameras[0]
     assert cam.people.convention == "blazepose33"
