@@ -108,7 +108,7 @@ def read_scans(manifest: RecordingManifest, progress: Progress | None = None
     for i, c in enumerate(clouds):
         pts[offsets[i]:offsets[i + 1]] = (c.astype(np.float64) @ R.T + t).astype(np.float32)
     scans = LidarScans(times, pts, offsets, np.full(len(pts), -1, np.int32))
-    info = RecordingInfo(str(manifest.path), str(source), time_source, T)
+    info = RecordingInfo(str(manifest.path.resolve()), str(Path(source).resolve()), time_source, T)
     rep = ImportReport(F, len(pts), rate, time_source, tilt, height, ())
     return scans, info, rep
 
@@ -208,7 +208,8 @@ def read_cameras(manifest: RecordingManifest, progress: Progress | None = None
         people, kp_source = _keypoint_people(spec, manifest, frames, progress)
         streams.append(CameraStream(spec.camera_id, intr.intrinsics, _no_body_pose(people),
                                     rate))
-        sources.append(CameraSource(spec.camera_id, str(frames.source), frames.time_source,
+        sources.append(CameraSource(spec.camera_id, str(Path(frames.source).resolve()),
+                                    frames.time_source,
                                     intr.source, intr.approximate))
         lines.append(f"{spec.camera_id}: {len(t)} frames at {rate:.2f} Hz "
                      f"({frames.width_px}x{frames.height_px}, {frames.time_source}); "

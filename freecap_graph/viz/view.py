@@ -110,6 +110,24 @@ def _read_bgr(path: Path | None) -> np.ndarray | None:
     return img
 
 
+def video_frame(session: Session, camera_id: str, index: int) -> np.ndarray | None:
+    """Frame ``index`` of an imported session's video (``Session.recording``), or None when
+    the session has no video for that camera or it cannot be read any more."""
+    from freecap_graph.io.errors import InputError
+    from freecap_graph.io.video import open_camera_frames
+
+    src = session.recording.camera(camera_id) if session.recording is not None else None
+    if src is None or not src.source:
+        return None
+    try:
+        frames = open_camera_frames(src.source)
+        return next(iter(frames.frames(index, index + 1)), (None, None))[1]
+    except (InputError, OSError, IndexError) as e:
+        logger.warning("%s: video frame %d not readable (%s); drawing on a blank canvas",
+                       src.source, index, e)
+        return None
+
+
 def write_view(result: RunResult, out_dir: str | Path, session: Session | None = None,
                session_dir: str | Path | None = None, *, rrd: bool = True,
                frames_per_camera: int = DEFAULT_FRAMES_PER_CAMERA,
@@ -208,6 +226,8 @@ def _reprojection_figures(result: RunResult, session: Session, rendered, out: Pa
                                     stream.people.keypoints_px[:, det[i]], conv, lidar_ids,
                                     joints, pairs)
             bgr = _read_bgr(rendered.get(cam.camera_id, {}).get(i))
+            if bgr is None:  # an imported recording: the video's own frame
+                bgr = video_frame(session, cam.camera_id, int(det[i]))
             fig = reprojection_figure(fr, conv, k.width_px, k.height_px, None, track_index,
                                       frame_bgr=bgr)
             files.append(save_png(fig, out / f"reprojection_{cam.camera_id}_{i:06d}.png"))

@@ -84,6 +84,13 @@ def test_import_gives_back_the_session(recording):
     src = session.recording.cameras
     assert [x.intrinsics_approximate for x in src] == [False, True]
     assert session.ground_truth is not None and session.ground_truth.point_person_ids is not None
+    # the video stays reachable from the session: `freecap view` draws on its frames
+    from freecap_graph.viz.view import video_frame
+
+    img = video_frame(session, session.cameras[0].camera_id, 3)
+    k = session.cameras[0].intrinsics
+    assert img.shape == (k.height_px, k.width_px, 3) and abs(float(img.mean()) - 90) < 3
+    assert video_frame(truth, truth.cameras[0].camera_id, 3) is None   # no recording
 
 
 def test_the_imported_session_round_trips_and_runs(recording, tmp_path):
