@@ -98,9 +98,16 @@ def read_yaml(path: str | Path, field: str = "config") -> Any:
     if not path.is_file():
         raise InputError(path, field, "file not found")
     try:
-        return yaml.safe_load(path.read_text())
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(path, "yaml", f"not UTF-8 text (byte {e.start})") from None
+    try:
+        return yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise InputError(path, "yaml", f"not valid YAML ({str(e).splitlines()[0]})") from None
+    except (ValueError, OverflowError, RecursionError) as e:  # a value PyYAML cannot build,
+        # e.g. the date 2001-02-30 (PyYAML's constructors raise ValueError for it)
+        raise InputError(path, "yaml", f"not valid YAML ({e})") from None
 
 
 def resolve_preset(name_or_path: str | Path, preset_dir: Path,

@@ -31,6 +31,7 @@ import math
 import os
 import re
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -145,12 +146,15 @@ def _read_recording(d: Any, mpath: Path) -> RecordingInfo:
         raise InputError(mpath, "recording", "must be a mapping")
     try:
         level_T = np.asarray(d.get("level_T", np.eye(4).tolist()), dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(mpath, "recording.level_T", "must be a 4x4 list of numbers") from None
     if level_T.shape != (4, 4) or not np.all(np.isfinite(level_T)):
         raise InputError(mpath, "recording.level_T", f"expected a finite 4x4, got {level_T.shape}")
     cams = []
-    for i, c in enumerate(d.get("cameras") or []):
+    cam_list = d.get("cameras") or []
+    if not isinstance(cam_list, list):
+        raise InputError(mpath, "recording.cameras", f"must be a list, got {cam_list!r}")
+    for i, c in enumerate(cam_list):
         p = f"recording.cameras[{i}]."
         cams.append(CameraSource(str(_req(c, "id", mpath, p)), str(c.get("source", "")),
                                  str(c.get("time_source", "")),
@@ -204,8 +208,25 @@ def _load_npz(path: Path, field: str) -> _Npz:
     try:
         with np.load(path, allow_pickle=False) as z:
             return _Npz(path, {k: z[k] for k in z.files})
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
-        raise InputError(path, field, f"not a readable .npz ({e})") from None
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError) as e:
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise InputError(path, field, f"not a readable .npz ({reason})") from None
+
+
+def _arrays(z: _Npz, *keys: str) -> list[np.ndarray]:
+    """The arrays ``keys`` of ``z``, each at least 1-D (else ``InputError`` naming it)."""
+    out = [z[k] for k in keys]
+    for k, a in zip(keys, out):
+        if a.ndim == 0:
+            raise InputError(z.path, k, f"expected an array, got a scalar ({a.dtype})")
+    return out
+
+
+def _mapping(d: Any, path: Path, field: str) -> dict:
+    """``d`` if it is a mapping, else ``InputError(path, field)``."""
+    if not isinstance(d, dict):
+        raise InputError(path, field, f"must be a mapping, got {d!r}")
+    return d
 
 
 def _req(d: dict, key: str, path: Path, prefix: str) -> Any:
@@ -269,7 +290,11 @@ def _checked_rate(rate_hz: float, t: np.ndarray, mpath: Path, field: str) -> flo
     when the two differ by more than ``RATE_TOLERANCE``."""
     if len(t) < 2:
         return rate_hz
-    measured = 1.0 / float(np.median(np.diff(t)))
+    with np.errstate(over="ignore"):
+        measured = 1.0 / float(np.median(np.diff(t.astype(np.float64))))
+    if not (math.isfinite(measured) and measured > 0):
+        raise InputError(mpath, field, f"the timestamps' median step gives no usable rate "
+                                       f"({measured:g} Hz)")
     if abs(measured - rate_hz) > RATE_TOLERANCE * rate_hz:
         logger.warning("%s: %s is %g Hz but the timestamps' median step gives %.4g Hz; "
                        "using %.4g Hz", mpath, field, rate_hz, measured, measured)
@@ -302,8 +327,8 @@ def read_manifest(session_dir: str | Path) -> dict:
                          f"({SCHEMA_VERSION}); upgrade freecap-graph")
     if ver < 1:
         raise InputError(mpath, "schema_version", f"invalid version {ver}")
-    units = m.get("units", {})
-    if units and units.get("length", "m") != "m":
+    units = _mapping(m.get("units") or {}, mpath, "units")
+    if units.get("length", "m") != "m":
         raise InputError(mpath, "units.length",
                          f"only metres are supported, got {units['length']!r}")
     return m
@@ -315,7 +340,7 @@ def _read_intrinsics(ci: dict, mpath: Path, prefix: str) -> CameraIntrinsics:
     try:
         K = np.asarray(_req(intr, "K", mpath, p), dtype=np.float64)
         dist = np.asarray(intr.get("dist", [0.0] * 5), dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(mpath, p + "K", "must be a 3x3 list of numbers") from None
     if K.shape != (3, 3):
         raise InputError(mpath, p + "K", f"expected 3x3, got shape {K.shape}")
@@ -338,7 +363,11 @@ def _read_intrinsics(ci: dict, mpath: Path, prefix: str) -> CameraIntrinsics:
 
 def _rate(d: dict, mpath: Path, field: str) -> float:
     r = _req(d, "rate_hz", mpath, field + ".")
-    if not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
+    try:
+        ok = not isinstance(r, bool) and isinstance(r, (int, float)) and 0 < float(r) < math.inf
+    except OverflowError:  # an integer beyond float range
+        ok = False
+    if not ok:
         raise InputError(mpath, f"{field}.rate_hz", f"must be a positive number, got {r!r}")
     return float(r)
 
@@ -354,8 +383,8 @@ def read_camera_observations(path: str | Path, convention: str | None = None) ->
     if convention not in CONVENTIONS:
         raise InputError(path, "keypoint_convention",
                          f"unknown convention {convention!r}; known: {sorted(CONVENTIONS)}")
-    people = _wrap(path, CameraPeople, o["timestamps_s"], o["track_ids"], o["keypoints_px"],
-                   convention, o["body_pose"])
+    t, ids, kp, pose = _arrays(o, "timestamps_s", "track_ids", "keypoints_px", "body_pose")
+    people = _wrap(path, CameraPeople, t, ids, kp, convention, pose)
     _check_unit_interval(path, "keypoints_px", people.keypoints_px[..., 2])
     return people
 
@@ -367,7 +396,7 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True,
     root = Path(session_dir)
     m = read_manifest(root)
     mpath = root / MANIFEST
-    lid = _req(m, "lidar", mpath, "")
+    lid = _mapping(_req(m, "lidar", mpath, ""), mpath, "lidar")
     lconv = lid.get("keypoint_convention", "smpl24")
     if lconv != "smpl24":
         raise InputError(mpath, "lidar.keypoint_convention",
@@ -381,16 +410,16 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True,
     if (load_scans or pending) and lid.get("scans"):
         spath = _inside(root, lid["scans"], mpath, "lidar.scans", allow_outside)
         s = _load_npz(spath, "lidar.scans")
-        scans = _wrap(spath, LidarScans, s["timestamps_s"], s["points_w"], s["offsets"],
-                      s["labels"])
+        scans = _wrap(spath, LidarScans, *_arrays(s, "timestamps_s", "points_w", "offsets",
+                                                  "labels"))
         _check_coords(spath, "points_w", scans.points_w)
     if pending:  # a raw recording: the learned front-end computes the people from the scans
         lp = LidarPeople.empty(scans.timestamps_s)
     else:
         ppath = _inside(root, lid["people"], mpath, "lidar.people", allow_outside)
         z = _load_npz(ppath, "lidar.people")
-        lp = _wrap(ppath, LidarPeople, z["timestamps_s"], z["track_ids"], z["keypoints_w"],
-                   z["keypoint_conf"], z["body_pose"], z["num_points"])
+        lp = _wrap(ppath, LidarPeople, *_arrays(z, "timestamps_s", "track_ids", "keypoints_w",
+                                                "keypoint_conf", "body_pose", "num_points"))
         _check_unit_interval(ppath, "keypoint_conf", lp.keypoint_conf)
         if lp.num_points.size and lp.num_points.min() < 0:
             raise InputError(ppath, "num_points", f"point counts must be >= 0, got "
@@ -409,7 +438,7 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True,
             raise InputError(mpath, prefix + "id", f"duplicate camera id {cid!r}")
         seen.add(cid)
         conv = _req(ci, "keypoint_convention", mpath, prefix)
-        if conv not in CONVENTIONS:
+        if not isinstance(conv, str) or conv not in CONVENTIONS:
             raise InputError(mpath, prefix + "keypoint_convention",
                              f"unknown convention {conv!r}; known: {sorted(CONVENTIONS)}")
         intr = _read_intrinsics(ci, mpath, prefix)
@@ -434,13 +463,18 @@ def _read_ground_truth(path: Path, camera_ids: list[str]) -> GroundTruth:
     z = _load_npz(path, "ground_truth")
     theta, beta, trans = z["smpl_theta"], z["smpl_beta"], z["smpl_trans"]
     model = str(z["smpl_model"])
-    pids = z["person_ids"]
+    (pids,) = _arrays(z, "person_ids")
     try:
         smpl = tuple(SmplParams(theta[p], beta[p], trans[p], model) for p in range(len(pids)))
     except (ShapeError, IndexError) as e:
         raise InputError(path, "smpl_theta/smpl_beta/smpl_trans", str(e)) from None
     wTc, times, tracks = {}, {}, {}
-    for cid in [str(c) for c in z["camera_ids"]]:
+    cids = z["camera_ids"]
+    if cids.ndim != 1 or cids.dtype.kind != "U":
+        raise InputError(path, "camera_ids", f"expected a 1-D string array, got {cids.dtype} "
+                                             f"{cids.shape}")
+    for i, cid in enumerate(cids.tolist()):
+        check_camera_id(cid, path, f"camera_ids[{i}]")
         wTc[cid] = z[f"cam_{cid}_wTc"]
         times[cid] = z[f"cam_{cid}_times_s"]
         tracks[cid] = z[f"cam_{cid}_track_person"]
