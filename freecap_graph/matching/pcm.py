@@ -84,7 +84,7 @@ from freecap_graph.matching.clock import (
     estimate_time_offset,
     shift_camera,
 )
-from freecap_graph.matching.decision import Decision, PcmDiagnostics
+from freecap_graph.matching.decision import ConfidenceParams, Decision, PcmDiagnostics
 from freecap_graph.matching.frame_store import FrameStore, Pair, Presence, TrackPresence
 from freecap_graph.matching.optmatch import (
     BodyPoseFrame,
@@ -118,8 +118,11 @@ class PcmResult:
         camera_id: the camera.
         associations: matched (LiDAR track, camera track) pairs, sorted. ``cost`` is the
             pair's smoothed reprojection error in metres at the person's depth;
-            ``confidence`` the fraction of its co-visible frames with an error below
-            ``rejection.max_reproj_m``.
+            ``confidence`` in [0, 1] the fraction of its posed frames with an error below
+            ``rejection.max_reproj_m``, weighed by its support (the time it was posed on,
+            full from ``ConfidenceParams.full_support_s``) and its body-pose agreement
+            (``decision.pair_confidence``): a pair posed on the few frames of one LiDAR
+            sweep gets a low one.
         trajectory: coarse ``wTc`` per camera frame (camera clock), ``valid`` where the
             PnP pose is trusted; NaN where there is no pose.
         reproj_rms_px: (F,) RMS reprojection error of each frame's pose, pixels (NaN where
@@ -179,10 +182,12 @@ class PcmCore:
         body_model: body model for OptMatch's body-pose error; ``None`` loads
             ``optmatch.body_model`` on first use (not needed when ``lambda0 == 0``).
         offset: the camera's clock offset estimate (reported in the result).
+        confidence: how an association's confidence weighs its evidence.
     """
 
     def __init__(self, camera_id: str, intrinsics: CameraIntrinsics, params: PcmParams,
-                 body_model=None, offset: OffsetEstimate = NO_OFFSET) -> None:
+                 body_model=None, offset: OffsetEstimate = NO_OFFSET,
+                 confidence: ConfidenceParams = ConfidenceParams()) -> None:
         self.camera_id = camera_id
         self.offset = offset
         self.intrinsics = intrinsics
@@ -194,6 +199,7 @@ class PcmCore:
         self.stats = PairStats()
         self.poses = PoseCache(self.K, params)
         self.matches: dict[int, FrameMatch] = {}
+        self.confidence = confidence
         self._optmatch_forgotten = 0            # OptMatch frames among the forgotten ones
 
     @property
@@ -429,10 +435,32 @@ class PcmCore:
 
     def associations(self, d: Decision) -> tuple[Association, ...]:
         """The decision's pairs as :class:`Association` (cost = smoothed error in metres at
-        depth, confidence = share of frames below ``rejection.max_reproj_m``)."""
-        score, conf, _ = decision.pair_scores(d.eval, self.params.rejection)
+        depth; confidence = :func:`~freecap_graph.matching.decision.pair_confidence`: the
+        share of frames below ``rejection.max_reproj_m`` weighed by how long the pair was
+        posed and how well its body poses agree)."""
+        score, _, _ = decision.pair_scores(d.eval, self.params.rejection)
+        conf = decision.pair_confidence(d.eval, self._pair_similarity(d), self.frame_dt_s(),
+                                        self.params, self.confidence)
         return tuple(Association(int(a), int(b), float(s), float(c))
                      for (a, b), s, c in zip(d.eval.pairs, score, conf))
+
+    def _pair_similarity(self, d: Decision) -> np.ndarray:
+        """(n,) mean body-pose similarity of the decision's pairs (NaN: not measured)."""
+        dg = d.diagnostics
+        li = {int(v): k for k, v in enumerate(dg.lidar_ids)}
+        ci = {int(v): k for k, v in enumerate(dg.camera_ids)}
+        S = np.asarray(dg.similarity, np.float64)
+        out = np.full(len(d.eval.pairs), np.nan)
+        for k, (a, b) in enumerate(d.eval.pairs):
+            if a in li and b in ci and S.shape == (len(li), len(ci)):
+                out[k] = S[li[a], ci[b]]
+        return out
+
+    def frame_dt_s(self) -> float:
+        """The camera's frame interval (median over the frames held, seconds; 0 with
+        fewer than two frames)."""
+        t = self.timestamps()
+        return float(np.median(np.diff(t))) if len(t) > 1 else 0.0
 
     def build_result(self, d: Decision) -> PcmResult:
         p = self.params
