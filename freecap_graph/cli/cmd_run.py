@@ -164,6 +164,24 @@ def _run(args) -> int:
         j = report["joints"]
         log.info("MPJPE PS %.1f mm, PST %.1f mm; camera ATE %.1f cm", j["mpjpe_ps_mm"],
                  j["mpjpe_pst_mm"], report.get("cam_ate_cm", float("nan")))
-    out = write_result(result, session, args.out, report, session_sha256=sha)
+    out = write_result(result, session, args.out, report, session_sha256=sha,
+                       quality=params.quality)
+    _log_quality(log, result, session, params.quality)
     log.info("wrote %s", out)
     return 0
+
+
+def _log_quality(log, result, session, quality) -> None:
+    """One line per camera (its status and reasons) and one for the tracks' confidences."""
+    from freecap_graph.pipeline.outputs import quality_report
+
+    flags = quality_report(result, [c.camera_id for c in session.cameras], quality)
+    for cid, c in flags["camera_status"].items():
+        level = logging.INFO if c["status"] == "ok" else logging.WARNING
+        log.log(level, "camera %s: %s%s", cid, c["status"],
+                f" ({'; '.join(c['reasons'])})" if c["reasons"] else "")
+    tracks = flags["track_confidence"]
+    if tracks:
+        log.info("association confidence per track: %s", "; ".join(
+            f"{t} " + ", ".join(f"{cid} {v:.2f}" for cid, v in row.items())
+            for t, row in tracks.items()))

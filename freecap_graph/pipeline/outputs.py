@@ -11,10 +11,17 @@ RESULT_DIR/
   uncertainty.npz                  per-joint marginal sigma (m), when computed
   report.json / report.md          metrics (when the session has ground truth), timings, each
                                    camera's path check (``camera_paths``) and ``warnings``
-                                   (``evaluation.plausibility``; no ground truth needed)
+                                   (``evaluation.plausibility``; no ground truth needed), and
+                                   the quality flags (below)
   result.json                      manifest of the above: ``files``, the ``sha256`` of
                                    each, ``session_sha256`` (``session_content_hash`` of the
-                                   session folder the run read); written last
+                                   session folder the run read), the quality flags; written
+                                   last
+
+The quality flags (``evaluation.quality``), in result.json and report.json:
+``camera_status`` (camera id -> ``status`` ok / degraded / dropped, ``reasons``,
+``valid_frac``, ``confidence``, ...; every camera of the session, a dropped one included)
+and ``track_confidence`` (LiDAR track id -> camera id -> its association confidence).
 
 A result folder is written whole or not at all (``io.atomic.replace_folder``): into a sibling
 ``.RESULT_DIR.fc-<hex>.tmp`` folder, renamed into place, one writer at a time (the lock
@@ -35,6 +42,7 @@ from scipy.spatial.transform import Rotation
 
 from freecap_graph.core.types import CameraTrajectory
 from freecap_graph.evaluation.plausibility import PlausibilityParams, cameras_plausibility
+from freecap_graph.evaluation.quality import QualityParams, cameras_quality, track_confidences
 from freecap_graph.io.atomic import (
     atomic_write_bytes,
     atomic_write_text,
@@ -95,6 +103,22 @@ def camera_path_report(trajectories: dict[str, CameraTrajectory],
             "warnings": [f"camera {c.camera_id}: {w}" for c in checks for w in c.warnings]}
 
 
+def quality_report(result: PipelineResult, camera_ids: list[str] | tuple[str, ...],
+                   params: QualityParams = QualityParams()) -> dict:
+    """The quality flags of ``result``: ``camera_status`` (camera id -> status, reasons,
+    valid fraction, best association confidence, ...; for each of ``camera_ids``, then any
+    other camera of the result) and ``track_confidence`` (LiDAR track id, as a string ->
+    camera id -> association confidence)."""
+    ids = list(camera_ids) + [c for c in (*result.camera_trajectories, *result.dropped_cameras)
+                              if c not in camera_ids]
+    ids = list(dict.fromkeys(ids))
+    q = cameras_quality(ids, result.camera_trajectories, result.associations, params,
+                        result.dropped_cameras)
+    return {"camera_status": {c.camera_id: c.as_dict() for c in q},
+            "track_confidence": {str(t): row
+                                 for t, row in track_confidences(result.associations).items()}}
+
+
 class _FolderWriter:
     """Files written into one (temporary) result folder, with the sha256 of each."""
 
@@ -152,19 +176,22 @@ def session_content_hash(session_dir: str | Path) -> str:
 def write_result(result: PipelineResult, session, out_dir: str | Path,
                  report: dict | None = None,
                  plausibility: PlausibilityParams = PlausibilityParams(),
-                 session_sha256: str | None = None) -> Path:
+                 session_sha256: str | None = None,
+                 quality: QualityParams = QualityParams()) -> Path:
     """Write ``result`` to ``out_dir`` whole or not at all (``io.atomic.replace_folder``:
     a sibling temporary folder renamed into place, under the folder's lock; an existing
     result is kept as ``out_dir.prev``). ``session_sha256`` (``session_content_hash`` of
-    the session folder) goes into ``result.json``, for ``freecap eval`` to check."""
+    the session folder) goes into ``result.json``, for ``freecap eval`` to check;
+    ``quality``: the rules of the camera statuses (``quality_report``)."""
     with replace_folder(out_dir, RESULT_ENTRIES) as tmp:
         _write_result_files(_FolderWriter(tmp), result, session, report, plausibility,
-                            session_sha256)
+                            session_sha256, quality)
     return Path(os.path.abspath(out_dir))
 
 
 def _write_result_files(w: _FolderWriter, result: PipelineResult, session, report,
-                        plausibility: PlausibilityParams, session_sha256: str | None) -> None:
+                        plausibility: PlausibilityParams, session_sha256: str | None,
+                        quality: QualityParams = QualityParams()) -> None:
     smpl_fits, uncertainty = result.smpl, result.uncertainty
     J = result.joints
     for p, tid in enumerate(J.track_ids):
@@ -197,18 +224,23 @@ def _write_result_files(w: _FolderWriter, result: PipelineResult, session, repor
     rep = {"session": session.name, "mode": result.mode, "timings_s": result.timings_s,
            "graph_stats": to_jsonable(result.graph_stats),
            **camera_path_report(result.camera_trajectories, plausibility)}
+    flags = to_jsonable(quality_report(
+        result, [c.camera_id for c in getattr(session, "cameras", ())], quality))
+    rep.update(flags)
     if report:
         rep["metrics"] = report
     w.text("report.json", json.dumps(to_jsonable(rep), indent=2))
     w.text("report.md", report_markdown(rep))
     extra = {"session_sha256": session_sha256} if session_sha256 else {}
-    w.manifest(session=session.name, mode=result.mode, **extra)
+    w.manifest(session=session.name, mode=result.mode, **extra, **flags)
 
 
 def report_markdown(rep: dict) -> str:
     lines = [f"# freecap-graph report: {rep['session']} ({rep['mode']})", ""]
     if rep.get("warnings"):
         lines += ["## Warnings", ""] + [f"- {w}" for w in rep["warnings"]] + [""]
+    if rep.get("camera_status"):
+        lines += _status_lines(rep["camera_status"], rep.get("track_confidence", {}))
     m = rep.get("metrics")
     if m:
         j = m.get("joints", {})
@@ -235,6 +267,24 @@ def report_markdown(rep: dict) -> str:
     for k, v in rep.get("timings_s", {}).items():
         lines.append(f"| {k} | {v:.2f} |")
     return "\n".join(lines) + "\n"
+
+
+def _status_lines(status: dict, tracks: dict) -> list[str]:
+    """report.md's camera statuses and track confidences."""
+    def f(v, fmt):
+        return "-" if v is None or v != v else format(v, fmt)
+    lines = ["## Camera status", "", "| camera | status | valid | confidence | reasons |",
+             "|---|---|---|---|---|"]
+    for cid, c in status.items():
+        lines.append(f"| {cid} | {c['status']} | {f(c['valid_frac'], '.0%')} | "
+                     f"{f(c['confidence'], '.2f')} | {'; '.join(c['reasons']) or '-'} |")
+    if tracks:
+        cams = list(status) or sorted({c for row in tracks.values() for c in row})
+        lines += ["", "## Association confidence per track", "",
+                  "| track | " + " | ".join(cams) + " |", "|---|" + "---|" * len(cams)]
+        for tid, row in tracks.items():
+            lines.append(f"| {tid} | " + " | ".join(f(row.get(c), ".2f") for c in cams) + " |")
+    return lines + [""]
 
 
 def _camera_path_row(cid: str, c: dict) -> str:

@@ -17,6 +17,7 @@ import numpy as np
 
 from freecap_graph.body.solver import SmplSolverParams
 from freecap_graph.core.types import Association, CameraTrajectory, JointEstimates, Session
+from freecap_graph.evaluation.quality import QualityParams, drop_reasons
 from freecap_graph.factors.params import CameraPrior, GraphParams
 from freecap_graph.factors.problem import GraphProblem, build_problem
 from freecap_graph.factors.timing import interpolate_poses
@@ -46,6 +47,9 @@ class PipelineParams:
     # offline: sessions longer than chunking.chunk_s are solved as overlapping chunks and
     # stitched (offline/chunked.py), so memory stays flat in session length; None: one solve
     chunking: ChunkParams | None = field(default_factory=ChunkParams)
+    # camera statuses, and offline PCM's cameras dropped before the graph
+    # (evaluation/quality.py; quality.drop_cameras: false keeps every camera)
+    quality: QualityParams = field(default_factory=QualityParams)
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,8 @@ class PipelineResult:
         graph_stats: solver statistics.
         smpl: LiDAR track id -> its SMPL fit, when the SMPL solver ran.
         uncertainty: LiDAR track id -> (K, 24) per-joint marginal sigma (m), when asked.
+        dropped_cameras: camera id -> why it was left out of the graph (offline PCM's
+            cameras, ``drop_cameras``); such a camera has no trajectory here.
     """
 
     mode: str
@@ -79,6 +85,7 @@ class PipelineResult:
     graph_stats: dict
     smpl: dict[int, SmplTrackFit] | None = None
     uncertainty: dict[int, np.ndarray] | None = None
+    dropped_cameras: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -188,6 +195,25 @@ def run_matching(session: Session, pcm_params: PcmParams | None = None,
     return MatchOutputs({cid: r.associations for cid, r in res.items()},
                         {cid: _nan_safe(r.trajectory) for cid, r in res.items()},
                         {cid: float(r.time_offset_s) for cid, r in res.items()})
+
+
+def drop_cameras(match: MatchOutputs, params: QualityParams
+                 ) -> tuple[MatchOutputs, dict[str, tuple[str, ...]]]:
+    """PCM's output without the cameras :func:`~freecap_graph.evaluation.quality.
+    drop_reasons` rejects (all associations low-confidence, or an implausible coarse path),
+    and camera id -> the reasons of each one dropped (empty: ``match`` itself)."""
+    dropped = {cid: r for cid in match.coarse
+               if (r := drop_reasons(match.coarse[cid], match.associations.get(cid, ()),
+                                     params))}
+    if not dropped:
+        return match, {}
+    for cid, reasons in dropped.items():
+        log.warning("camera %s dropped before the graph: %s", cid, "; ".join(reasons))
+
+    def keep(d: dict) -> dict:
+        return {k: v for k, v in d.items() if k not in dropped}
+    return (MatchOutputs(keep(match.associations), keep(match.coarse),
+                         keep(match.time_offsets_s)), dropped)
 
 
 def _nan_safe(traj: CameraTrajectory) -> CameraTrajectory:
@@ -375,8 +401,11 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
         else:
             match = run_matching(session, params.pcm, fork_map(workers))
     timings["matching_s"] = time.perf_counter() - t0
+    dropped: dict[str, tuple[str, ...]] = {}
+    if not oracle:  # (the camera-free part built beside PCM, ``people``, stays valid)
+        match, dropped = drop_cameras(match, params.quality)
     t1 = time.perf_counter()
-    problem = make_problem(session, match, gparams)
+    problem = make_problem(session, match, gparams, tuple(match.coarse) if dropped else None)
     p = dataclasses.replace(params, graph=gparams)
     out = solve(session, problem, mode, p, match.time_offsets_s,
                 (lambda n: progress("graph", n)) if progress else None, map_fn, people)
@@ -388,4 +417,5 @@ def run_pipeline(session: Session, mode: Mode = "offline", params: PipelineParam
         timings["smpl_s"] = time.perf_counter() - t2
     return PipelineResult(mode, out.joints, out.joints_newest, out.camera_trajectories,
                           out.camera_states, match.associations, match.time_offsets_s,
-                          out.latency_ms, timings, out.stats, smpl, out.joint_sigma_m)
+                          out.latency_ms, timings, out.stats, smpl, out.joint_sigma_m,
+                          dropped)
