@@ -95,12 +95,16 @@ def read_yaml(path: str | Path, field: str = "config") -> Any:
     """The parsed YAML of ``path``; ``InputError(path, field, ...)`` when it is missing and
     ``InputError(path, "yaml", ...)`` when it is not valid YAML."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, field, "file not found")
     try:
-        text = path.read_text(encoding="utf-8")
+        is_file = path.is_file()
+        text = path.read_text(encoding="utf-8") if is_file else ""
     except UnicodeDecodeError as e:
         raise InputError(path, "yaml", f"not UTF-8 text (byte {e.start})") from None
+    except (OSError, ValueError) as e:  # unreadable, a name too long, an embedded NUL
+        raise InputError(path, field, f"cannot read ({getattr(e, 'strerror', None) or e})"
+                         ) from None
+    if not is_file:
+        raise InputError(path, field, "file not found")
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as e:
@@ -150,7 +154,10 @@ def _convert(value: Any, tp: Any, path: str, fld: str, base_dir: Path) -> Any:
         return None if value is None else _convert(value, inner, path, fld, base_dir)
     if dataclasses.is_dataclass(tp):
         if isinstance(value, str):
-            sub = (base_dir / value).resolve()
+            try:
+                sub = (base_dir / value).resolve()
+            except (OSError, ValueError) as e:  # an embedded NUL, a symlink loop
+                raise InputError(path, fld, f"not a usable file path {value!r} ({e})") from None
             return _build(tp, read_yaml(sub, fld), str(sub), "", sub.parent)
         if value is not None and not isinstance(value, dict):
             raise InputError(path, fld, f"expected a mapping or a file path, got {value!r}")
@@ -176,6 +183,8 @@ def _convert(value: Any, tp: Any, path: str, fld: str, base_dir: Path) -> Any:
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise InputError(path, fld, f"expected an integer, got {value!r}")
+        if not -(2**63) <= value < 2**63:
+            raise InputError(path, fld, f"integer {value} is out of range")
         return value
     if tp is float:
         if isinstance(value, str):
@@ -185,14 +194,25 @@ def _convert(value: Any, tp: Any, path: str, fld: str, base_dir: Path) -> Any:
                 pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(path, fld, f"expected a number, got {value!r}")
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond float range
+            raise InputError(path, fld, f"must be finite, got {value!r}") from None
         if not math.isfinite(value):
             raise InputError(path, fld, f"must be finite, got {value!r}")
-        return float(value)
+        return value
     if tp is str:
         if not isinstance(value, str):
             raise InputError(path, fld, f"expected a string, got {value!r}")
         return value
     raise TypeError(f"unsupported parameter type {tp!r} for {fld}")  # programming error
+
+
+def _key_name(key: Any) -> str:
+    """A YAML key as it can stand in a one-line message (an empty key or one with a
+    newline or control character is quoted)."""
+    name = str(key)
+    return name if name and name.isprintable() else repr(name)
 
 
 def _build(cls: type[T], data: Any, path: str, prefix: str, base_dir: Path) -> T:
@@ -201,7 +221,7 @@ def _build(cls: type[T], data: Any, path: str, prefix: str, base_dir: Path) -> T
     if not isinstance(data, dict):
         raise InputError(path, prefix or _ROOT, f"expected a mapping, got {data!r}")
     known = _config_fields(cls)
-    unknown = sorted(str(k) for k in data if k not in known)
+    unknown = sorted(_key_name(k) for k in data if k not in known)
     if unknown:
         raise InputError(path, _join(prefix, unknown[0]),
                          f"unknown key (known: {', '.join(sorted(known))})")

@@ -202,8 +202,16 @@ class _Npz:
         return self.data.get(key)
 
 
+def _is_file(path: Path, field: str) -> bool:
+    """``path.is_file()``; ``InputError`` for a path the OS refuses (too long, a NUL)."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError) as e:
+        raise InputError(path, field, f"not a usable path ({e})") from None
+
+
 def _load_npz(path: Path, field: str) -> _Npz:
-    if not path.is_file():
+    if not _is_file(path, field):
         raise InputError(path, field, "file not found")
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -256,7 +264,10 @@ def _inside(root: Path, rel: Any, mpath: Path, field: str, allow_outside: bool) 
     if allow_outside:
         return path
     real_root = root.resolve()
-    real = path.resolve()
+    try:
+        real = path.resolve()
+    except (OSError, ValueError) as e:  # a NUL byte, a name too long, a symlink loop
+        raise InputError(mpath, field, f"not a usable path {rel!r} ({e})") from None
     if not real.is_relative_to(real_root):
         lexical = Path(os.path.normpath(real_root / rel))
         how = "a symlink leads" if lexical.is_relative_to(real_root) else "it resolves"
@@ -444,7 +455,7 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True,
         intr = _read_intrinsics(ci, mpath, prefix)
         opath = _inside(root, _req(ci, "observations", mpath, prefix), mpath,
                         prefix + "observations", allow_outside)
-        if not opath.is_file():
+        if not _is_file(opath, prefix + "observations"):
             raise InputError(opath, prefix + "observations", "file not found")
         people = read_camera_observations(opath, conv)
         rate = _checked_rate(_rate(ci, mpath, prefix.rstrip(".")), people.timestamps_s, mpath,

@@ -81,6 +81,8 @@ EDITS = st.lists(st.tuples(st.sampled_from(MANIFEST_PATHS),
 @example(edits=[(("cameras", 0, "keypoint_convention"), [1])])  # TypeError: unhashable
 @example(edits=[(("cameras", 0, "intrinsics", "K"), [[10**400, 0, 1], [0, 1, 1], [0, 0, 1]])])
 @example(edits=[(("cameras",), {"a": 1})])
+@example(edits=[(("cameras", 0, "observations"), "a\x00b.npz")])  # ValueError: NUL byte
+@example(edits=[(("lidar", "scans"), "x" * 5000)])  # OSError: file name too long
 def test_manifest_value_mutations(edits):
     with scratch_dir() as scratch:
         d = _copy(scratch)
