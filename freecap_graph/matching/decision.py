@@ -156,7 +156,7 @@ class ConfidenceParams:
 
     The confidence is the product of three factors in [0, 1]: the share of the pair's
     posed frames with an error below ``rejection.max_reproj_m`` (how well it reprojects);
-    its support, the time covered by the frames it was posed on over ``full_support_s``
+    its support, the number of frames it was posed on over ``full_support_frames``
     (capped at 1: a pair seen in the few camera frames around one LiDAR sweep reprojects
     well there whoever it pairs, and must not look certain); and its body-pose agreement,
     the mean cosine similarity of its body poses mapped linearly from
@@ -164,37 +164,40 @@ class ConfidenceParams:
     measured (fewer than ``similarity.min_common_frames`` common frames, or no body poses
     in the session) does not lower the confidence: the support factor speaks for it.
 
+    Support counts camera frames, not seconds: a decision's confidences then depend on its
+    own evaluation only (not on which frames the core holds when they are read), so a
+    decision taken on a snapshot, after forgetting or in batch gives the same ones.
+
     Attributes:
-        full_support_s: seconds of posed frames for full support.
+        full_support_frames: posed camera frames for full support (60: 2 s at 30 fps).
         full_cosine: mean body-pose cosine similarity for full agreement.
     """
 
-    full_support_s: float = 2.0
+    full_support_frames: int = 60
     full_cosine: float = 0.7
 
     def __post_init__(self) -> None:
-        if not self.full_support_s > 0:
-            raise ValueError(f"full_support_s must be > 0, got {self.full_support_s!r}")
+        if not self.full_support_frames >= 1:
+            raise ValueError(f"full_support_frames must be >= 1, got "
+                             f"{self.full_support_frames!r}")
         if not -1.0 <= self.full_cosine <= 1.0:
             raise ValueError(f"full_cosine must be in [-1, 1], got {self.full_cosine!r}")
 
 
-def pair_confidence(ev: PairEval, similarity: np.ndarray, frame_dt_s: float,
-                    params: PcmParams, cp: ConfidenceParams = ConfidenceParams()
-                    ) -> np.ndarray:
+def pair_confidence(ev: PairEval, similarity: np.ndarray, params: PcmParams,
+                    cp: ConfidenceParams = ConfidenceParams()) -> np.ndarray:
     """(n,) confidence in [0, 1] of each pair of ``ev`` (see :class:`ConfidenceParams`).
 
     Args:
         ev: the pairs' evaluation (their per-frame errors).
         similarity: (n,) each pair's mean body-pose cosine similarity (NaN: not measured).
-        frame_dt_s: the camera's frame interval, seconds.
         params: PCM parameters (``rejection.max_reproj_m``, ``similarity.min_cosine``).
         cp: the weighting.
     """
     _, inlier, _ = pair_scores(ev, params.rejection)
     n = len(ev.pairs)
     posed = (np.isfinite(ev.poses.pair_err_m).sum(axis=1) if n else np.zeros(0, np.int64))
-    support = np.minimum(1.0, posed * max(float(frame_dt_s), 0.0) / cp.full_support_s)
+    support = np.minimum(1.0, posed / cp.full_support_frames)
     lo = params.similarity.min_cosine
     S = np.asarray(similarity, np.float64)
     agree = np.clip((S - lo) / max(cp.full_cosine - lo, 1e-9), 0.0, 1.0)

@@ -119,8 +119,8 @@ class PcmResult:
         associations: matched (LiDAR track, camera track) pairs, sorted. ``cost`` is the
             pair's smoothed reprojection error in metres at the person's depth;
             ``confidence`` in [0, 1] the fraction of its posed frames with an error below
-            ``rejection.max_reproj_m``, weighed by its support (the time it was posed on,
-            full from ``ConfidenceParams.full_support_s``) and its body-pose agreement
+            ``rejection.max_reproj_m``, weighed by its support (the frames it was posed on,
+            full from ``ConfidenceParams.full_support_frames``) and its body-pose agreement
             (``decision.pair_confidence``): a pair posed on the few frames of one LiDAR
             sweep gets a low one.
         trajectory: coarse ``wTc`` per camera frame (camera clock), ``valid`` where the
@@ -439,8 +439,8 @@ class PcmCore:
         share of frames below ``rejection.max_reproj_m`` weighed by how long the pair was
         posed and how well its body poses agree)."""
         score, _, _ = decision.pair_scores(d.eval, self.params.rejection)
-        conf = decision.pair_confidence(d.eval, self._pair_similarity(d), self.frame_dt_s(),
-                                        self.params, self.confidence)
+        conf = decision.pair_confidence(d.eval, self._pair_similarity(d), self.params,
+                                        self.confidence)
         return tuple(Association(int(a), int(b), float(s), float(c))
                      for (a, b), s, c in zip(d.eval.pairs, score, conf))
 
@@ -455,12 +455,6 @@ class PcmCore:
             if a in li and b in ci and S.shape == (len(li), len(ci)):
                 out[k] = S[li[a], ci[b]]
         return out
-
-    def frame_dt_s(self) -> float:
-        """The camera's frame interval (median over the frames held, seconds; 0 with
-        fewer than two frames)."""
-        t = self.timestamps()
-        return float(np.median(np.diff(t))) if len(t) > 1 else 0.0
 
     def build_result(self, d: Decision) -> PcmResult:
         p = self.params

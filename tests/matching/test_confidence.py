@@ -62,10 +62,10 @@ def test_confidence_is_inliers_times_support_times_pose_agreement():
     p = PcmParams()
     F = 90
     err = np.full((4, F), 0.05)
-    err[1, 6:] = np.nan              # posed on 6 frames (0.2 s of 2 s)
+    err[1, 6:] = np.nan              # posed on 6 frames of 60
     err[2, :45] = 1.0                # half of the frames above rejection.max_reproj_m
     S = np.array([0.9, 0.9, 0.9, 0.6])  # body-pose cosine similarities
-    c = pair_confidence(_eval(err), S, 1 / 30, p, ConfidenceParams(2.0, 0.7))
+    c = pair_confidence(_eval(err), S, p, ConfidenceParams(60, 0.7))
     assert c[0] == pytest.approx(1.0)
     assert c[1] == pytest.approx(0.1)
     assert c[2] == pytest.approx(0.5)
@@ -75,12 +75,12 @@ def test_confidence_is_inliers_times_support_times_pose_agreement():
 def test_an_unmeasured_body_pose_similarity_does_not_lower_the_confidence():
     p = PcmParams()
     err = np.full((2, 90), 0.05)
-    c = pair_confidence(_eval(err), np.array([np.nan, 0.4]), 1 / 30, p)
+    c = pair_confidence(_eval(err), np.array([np.nan, 0.4]), p)
     assert c[0] == pytest.approx(1.0)      # no body poses: support and inliers only
     assert c[1] == 0.0                     # measured, below similarity.min_cosine
 
 
 def test_no_pairs_and_bad_params():
-    assert pair_confidence(_eval(np.zeros((0, 5))), np.zeros(0), 0.03, PcmParams()).shape == (0,)
-    with pytest.raises(ValueError, match="full_support_s"):
-        ConfidenceParams(full_support_s=0.0)
+    assert pair_confidence(_eval(np.zeros((0, 5))), np.zeros(0), PcmParams()).shape == (0,)
+    with pytest.raises(ValueError, match="full_support_frames"):
+        ConfidenceParams(full_support_frames=0)
