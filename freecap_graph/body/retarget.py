@@ -38,7 +38,7 @@ from freecap_graph.body.motion import (
 from freecap_graph.body.soles import posed_soles, sole_points
 from freecap_graph.core.rotations import min_rotation
 from freecap_graph.core.skeleton import NUM_JOINTS
-from freecap_graph.io.bvh import read_bvh
+from freecap_graph.io.bvh import BvhMotion, read_bvh
 from freecap_graph.io.errors import InputError
 
 if TYPE_CHECKING:
@@ -150,6 +150,23 @@ def _hip_mid(points: np.ndarray) -> np.ndarray:
 
 _SCALE_BY = ("legs", "height")
 _GROUND_PERCENTILE = 20.0  # of the per-frame lowest sole point, set to y = 0
+
+
+#: BVH lengths (offsets, position channels) beyond this many file units are refused: no unit
+#: makes them a body, and the rotations fitted to them overflow
+MAX_LENGTH_UNITS = 1e9
+
+
+def _check_lengths(path: str | os.PathLike, bvh: BvhMotion) -> None:
+    """``InputError`` unless every offset and position value is within MAX_LENGTH_UNITS."""
+    pos_cols = [s + k for s, ch in zip(bvh.channel_starts, bvh.channels)
+                for k, c in enumerate(ch) if c.endswith("position")]
+    for what, a in (("OFFSET", bvh.offsets), ("End Site OFFSET", bvh.end_site_offsets),
+                    ("MOTION", bvh.motion[:, pos_cols])):
+        big = float(np.abs(a).max()) if a.size else 0.0
+        if big > MAX_LENGTH_UNITS:
+            raise InputError(path, what, f"lengths up to {big:.3g} units; at most "
+                                         f"{MAX_LENGTH_UNITS:g} can be retargeted")
 
 
 _UNIT_CANDIDATES_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "CMU": CMU_UNIT_M}
@@ -330,6 +347,7 @@ def retarget_bvh(path: str | os.PathLike, *, model: BodyModel | None = None,
     bvh = read_bvh(path)
     if bvh.num_frames == 0:
         raise InputError(path, "MOTION", "no frames")
+    _check_lengths(path, bvh)
     tree = bvh_tree(bvh)
     src = map_joints(tree, path, joint_map)
     mapped = src >= 0

@@ -34,6 +34,9 @@ ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 _CANONICAL = {c.lower(): c for c in ROTATION_CHANNELS + POSITION_CHANNELS}
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
+#: joints nested deeper than this are refused (real skeletons are < 50 deep; the parser
+#: recurses once per level)
+MAX_DEPTH = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -248,10 +251,17 @@ class _Tree:
     es_offsets: list[list[float]]
 
 
-def _parse_joint(cur: _Lines, tree: _Tree, lineno: int, tokens: list[str], parent: int
-                 ) -> None:
+def _is_count(token: str) -> bool:
+    """A non-negative decimal integer in ASCII digits (``str.isdigit`` also takes ``²``)."""
+    return token.isascii() and token.isdigit()
+
+
+def _parse_joint(cur: _Lines, tree: _Tree, lineno: int, tokens: list[str], parent: int,
+                 depth: int = 0) -> None:
     """Parse a ROOT/JOINT block whose header line (``tokens``) has been read."""
     kind = tokens[0]
+    if depth > MAX_DEPTH:
+        raise cur.error(lineno, f"joints nested more than {MAX_DEPTH} deep")
     name_tokens = tokens[1:-1] if tokens[-1] == "{" else tokens[1:]
     if not name_tokens:
         raise cur.error(lineno, f"{kind} without a name")
@@ -270,7 +280,7 @@ def _parse_joint(cur: _Lines, tree: _Tree, lineno: int, tokens: list[str], paren
     nxt = cur.peek()
     if nxt is not None and nxt[1][0].upper() == "CHANNELS":
         ln, tok = cur.next("CHANNELS")
-        if len(tok) < 2 or not tok[1].isdigit():
+        if len(tok) < 2 or not _is_count(tok[1]):
             raise cur.error(ln, "CHANNELS: expected a channel count")
         count = int(tok[1])
         if len(tok) - 2 != count:
@@ -291,7 +301,7 @@ def _parse_joint(cur: _Lines, tree: _Tree, lineno: int, tokens: list[str], paren
                 raise cur.error(ln, f"unexpected text after '}}': {' '.join(tok[1:])!r}")
             return
         if head == "JOINT":
-            _parse_joint(cur, tree, ln, tok, j)
+            _parse_joint(cur, tree, ln, tok, j, depth + 1)
         elif head == "END":
             if len(tok) < 2 or tok[1].upper() != "SITE":
                 raise cur.error(ln, f"expected 'End Site', got {' '.join(tok)!r}")
@@ -358,6 +368,8 @@ def _parse_motion_rows(path: Path, lines: list[str], first: int, num_frames: int
                 if not math.isfinite(v):
                     raise InputError(path, f"line {lineno}", f"column {k + 1}: {t} "
                                                              f"(NaN/inf not allowed)")
+        # every value is a finite Python float that numpy did not parse (e.g. "1_0")
+        motion = np.array([[float(t) for t in tok] for tok in rows], dtype=np.float64)
     return motion
 
 
@@ -414,7 +426,7 @@ def read_bvh(path: str | Path) -> BvhMotion:
         raise InputError(p, f"line {motion_idx + 1}", "HIERARCHY has no ROOT joint")
 
     i_frames, v_frames = _header_value(p, lines, motion_idx + 1, "Frames:")
-    if not v_frames.isdigit():
+    if not _is_count(v_frames):
         raise InputError(p, f"line {i_frames + 1}", f"Frames: expected a non-negative "
                                                     f"integer, got {v_frames!r}")
     num_frames = int(v_frames)
