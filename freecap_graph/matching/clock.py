@@ -27,6 +27,7 @@ A constant offset is estimated; clock drift (tens of ppm) is ignored.
 from __future__ import annotations
 
 import dataclasses
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +43,8 @@ from freecap_graph.matching.similarity import (
     normalise_body_pose,
     quantise_sum,
 )
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -131,6 +134,11 @@ def estimate_time_offset(lidar: LidarPeople, people: CameraPeople,
     scores = np.asarray(scores)
     k = int(np.argmax(scores))
     coarse = float(grid[k])
+    if k in (0, len(grid) - 1) and len(grid) > 2:
+        # the best score at the edge of the search: the true offset may lie beyond it
+        logger.warning("camera clock offset found at the search bound (%+.3f s of +-%.3g s): "
+                       "the true offset may be larger; raise timing.max_offset_s if the "
+                       "camera's clock is known to be further off", coarse, tp.max_offset_s)
     if 0 < k < len(grid) - 1 and np.all(np.isfinite(scores[k - 1:k + 2])):
         a_, b_, c_ = scores[k - 1], scores[k], scores[k + 1]
         den = a_ - 2 * b_ + c_

@@ -68,3 +68,19 @@ def test_no_usable_data():
     nobp = dataclasses.replace(cp, body_pose=np.full_like(cp.body_pose, np.nan))
     est = estimate_time_offset(sc.lidar, nobp, PARAMS)
     assert not est.estimated and est.offset_s == 0.0
+
+
+def test_an_offset_beyond_the_search_window_is_reported(caplog):
+    sc = make_scene(5, 6.0, 30, noise_px=1.0, lidar_noise_m=0.01, clock_offset_s=0.6,
+                    max_speed_mps=1.5)
+    with caplog.at_level("WARNING", logger="freecap_graph.matching.clock"):
+        est = estimate_time_offset(sc.lidar, sc.camera.people, PARAMS)
+    bound = PARAMS.timing.max_offset_s
+    assert abs(est.offset_s) == pytest.approx(bound, abs=1e-9)   # stuck at the edge
+    assert "search bound" in caplog.text
+    caplog.clear()
+    ok = make_scene(5, 6.0, 30, noise_px=1.0, lidar_noise_m=0.01, clock_offset_s=0.15,
+                    max_speed_mps=1.5)
+    with caplog.at_level("WARNING", logger="freecap_graph.matching.clock"):
+        estimate_time_offset(ok.lidar, ok.camera.people, PARAMS)
+    assert "search bound" not in caplog.text
