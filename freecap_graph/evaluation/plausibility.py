@@ -46,6 +46,14 @@ class PlausibilityParams:
     static_view_max_mean_speed_mps: float = 0.3
     max_height_range_m: float = 2.0
 
+    def __post_init__(self) -> None:
+        for name in ("max_peak_speed_mps", "sample_step_s", "static_view_max_turn_deg",
+                     "static_view_max_extent_m", "static_view_max_mean_speed_mps",
+                     "max_height_range_m"):
+            v = getattr(self, name)
+            if not v > 0:   # NaN fails too
+                raise ValueError(f"{name} must be > 0, got {v!r}")
+
 
 @dataclass(frozen=True)
 class CameraPlausibility:

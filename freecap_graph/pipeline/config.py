@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from freecap_graph.body.solver import SmplSolverParams
+from freecap_graph.evaluation.quality import QualityParams
 from freecap_graph.factors.params import GraphParams
 from freecap_graph.io.config import CONFIG_DIR, load_params
 from freecap_graph.matching.params import PcmParams
@@ -33,6 +34,7 @@ class PipelineConfig:
     smpl: SmplSolverParams = field(default_factory=SmplSolverParams)
     run_smpl: bool = True
     chunking: ChunkParams | None = field(default_factory=ChunkParams)
+    quality: QualityParams = field(default_factory=QualityParams)
 
 
 def load_pipeline_params(path: str | Path | None = None) -> PipelineParams:
