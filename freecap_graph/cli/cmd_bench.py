@@ -31,11 +31,13 @@ def register(sub) -> None:
     bench_graph.register_graph(bench_sub)
     bench_graph.register_online(bench_sub)
     bench_graph.register_offline_time(bench_sub)
+    from freecap_graph.bench.faults import register_bench_faults
     from freecap_graph.bench.recording import register_bench_recording
     from freecap_graph.bench.smpl import register_bench_smpl
 
     register_bench_smpl(bench_sub)
     register_bench_recording(bench_sub)
+    register_bench_faults(bench_sub)
     # bench.batch imports the graph (gtsam) at module level: an environment without it
     # (e.g. a detector-only venv) still starts, and `bench batch` says what is missing.
     try:
