@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from freecap_graph.core.skeleton import BLAZEPOSE33
+from freecap_graph.frontend.tracks2d import box_iou
 from freecap_graph.io.config import check_non_negative, check_positive, require
 
 _J = {name: i for i, name in enumerate(BLAZEPOSE33.joint_names)}
@@ -185,19 +186,10 @@ def keypoint_boxes(kp: np.ndarray, min_conf: float = 0.0) -> np.ndarray:
 
 
 def box_iou_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of (A, 4) with (B, 4) xyxy boxes: (A, B); 0 for NaN boxes."""
-    a = np.asarray(a, np.float64).reshape(-1, 4)
-    b = np.asarray(b, np.float64).reshape(-1, 4)
-    x0 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y0 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x1 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y1 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
-    area_a = np.prod(np.clip(a[:, 2:] - a[:, :2], 0, None), axis=1)
-    area_b = np.prod(np.clip(b[:, 2:] - b[:, :2], 0, None), axis=1)
-    union = area_a[:, None] + area_b[None] - inter
-    iou = np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
-    return np.nan_to_num(iou, nan=0.0)
+    """IoU of (A, 4) with (B, 4) xyxy boxes (any array-like): (A, B); 0 for NaN boxes
+    (``tracks2d.box_iou``, which gives 0 where a union is not positive or NaN)."""
+    return box_iou(np.asarray(a, np.float64).reshape(-1, 4),
+                   np.asarray(b, np.float64).reshape(-1, 4))
 
 
 def cut_by_tile(boxes: np.ndarray, windows: np.ndarray, width_px: int, height_px: int,
