@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from freecap_graph.bench import fault_models as FM
 from freecap_graph.bench import faults as FL
 from freecap_graph.cli.main import main
 
@@ -54,7 +55,7 @@ def _fingerprint(s) -> list:
 
 def test_every_fault_is_pure_and_seeded(session):
     before = _fingerprint(session)
-    for f in FL.FAULTS:
+    for f in FM.FAULTS:
         a, b = f.apply(session, 3), f.apply(session, 3)
         assert all(_eq(x, y) for x, y in zip(_fingerprint(a), _fingerprint(b))), f.name
         assert a is not session and (_changed_cameras(session, a) or
@@ -63,7 +64,7 @@ def test_every_fault_is_pure_and_seeded(session):
 
 
 def test_false_detections_reach_their_share_and_keep_the_real_tracks(session):
-    out = FL.false_camera_detections(session, 0, share=0.2)
+    out = FM.false_camera_detections(session, 0, share=0.2)
     assert _same_lidar(session, out)
     for cam in session.cameras:
         cid, p = cam.camera_id, cam.people
@@ -80,8 +81,8 @@ def test_false_detections_reach_their_share_and_keep_the_real_tracks(session):
 
 
 def test_id_switches_cut_tracks_and_keep_every_detection(session):
-    assert not _changed_cameras(session, FL.camera_id_switches(session, 0, rate_per_min=0.0))
-    out = FL.camera_id_switches(session, 0, rate_per_min=600.0)
+    assert not _changed_cameras(session, FM.camera_id_switches(session, 0, rate_per_min=0.0))
+    out = FM.camera_id_switches(session, 0, rate_per_min=600.0)
     assert _same_lidar(session, out)
     for cam in session.cameras:
         cid, p = cam.camera_id, cam.people
@@ -99,7 +100,7 @@ def test_id_switches_cut_tracks_and_keep_every_detection(session):
 
 
 def test_camera_dropout_removes_one_run_of_frames(session):
-    out = FL.camera_dropout(session, 0, duration_s=1.0)
+    out = FM.camera_dropout(session, 0, duration_s=1.0)
     (cid,) = _changed_cameras(session, out)
     assert _same_lidar(session, out)
     t0, t1 = session.camera(cid).people.timestamps_s, out.camera(cid).people.timestamps_s
@@ -115,7 +116,7 @@ def test_camera_dropout_removes_one_run_of_frames(session):
 
 
 def test_lost_sweeps_drop_frames_everywhere(session):
-    out = FL.lidar_sweeps_lost(session, 0, share=0.1)
+    out = FM.lidar_sweeps_lost(session, 0, share=0.1)
     assert not _changed_cameras(session, out)
     t0, t1 = session.lidar_people.timestamps_s, out.lidar_people.timestamps_s
     keep = np.isin(t0, t1)
@@ -131,7 +132,7 @@ def test_lost_sweeps_drop_frames_everywhere(session):
 
 
 def test_wrong_association_swaps_two_tracks_over_a_stretch(session):
-    out = FL.wrong_association(session, 0, duration_s=0.5)
+    out = FM.wrong_association(session, 0, duration_s=0.5)
     (cid,) = _changed_cameras(session, out)
     p, q = session.camera(cid).people.keypoints_px, out.camera(cid).people.keypoints_px
     diff = ~np.all((p == q) | (np.isnan(p) & np.isnan(q)), axis=(2, 3))      # (M, F)
@@ -144,7 +145,7 @@ def test_wrong_association_swaps_two_tracks_over_a_stretch(session):
 
 
 def test_clock_offset_shifts_one_camera_only(session):
-    out = FL.camera_clock_offset(session, 0, offset_s=0.5)
+    out = FM.camera_clock_offset(session, 0, offset_s=0.5)
     (cid,) = _changed_cameras(session, out)
     p, q = session.camera(cid).people, out.camera(cid).people
     assert np.allclose(q.timestamps_s - p.timestamps_s, 0.5)
@@ -153,7 +154,7 @@ def test_clock_offset_shifts_one_camera_only(session):
 
 
 def test_nan_keypoints_hit_their_share_and_keep_confidences(session):
-    out = FL.nan_keypoints(session, 0, share=0.05)
+    out = FM.nan_keypoints(session, 0, share=0.05)
     assert _same_lidar(session, out)
     for cam in session.cameras:
         p, q = cam.people.keypoints_px, out.camera(cam.camera_id).people.keypoints_px
@@ -165,7 +166,7 @@ def test_nan_keypoints_hit_their_share_and_keep_confidences(session):
 
 
 def test_frozen_frames_repeat_one_frame(session):
-    out = FL.frozen_frames(session, 0, duration_s=0.5)
+    out = FM.frozen_frames(session, 0, duration_s=0.5)
     (cid,) = _changed_cameras(session, out)
     p, q = session.camera(cid).people, out.camera(cid).people
     assert _eq(q.timestamps_s, p.timestamps_s)
@@ -182,7 +183,7 @@ def test_frozen_frames_repeat_one_frame(session):
 
 
 def test_reenter_gives_a_new_lidar_id_after_a_gap(session):
-    out = FL.reenter_new_id(session, 0, gap_s=0.5)
+    out = FM.reenter_new_id(session, 0, gap_s=0.5)
     a, b = session.lidar_people, out.lidar_people
     P = len(a.track_ids)
     assert len(b.track_ids) == P + 1 and b.track_ids[-1] not in a.track_ids
@@ -236,7 +237,7 @@ def test_cli_writes_every_fault(tmp_path):
     assert main(["-q", "bench", "faults", "--scene", "tiny", "--persons", "2", "--seeds", "0",
                  "--frames", "10", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert set(res["faults"]) == set(FL.FAULT_NAMES)
+    assert set(res["faults"]) == set(FM.FAULT_NAMES)
     for r in list(res["faults"].values()) + [res["baseline"]]:
         assert {"mpjpe_ps_mm", "mpjpe_pst_mm", "cam_ate_cm", "cameras", "seeds"} <= set(r)
     for r in res["faults"].values():
