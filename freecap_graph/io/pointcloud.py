@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import struct
 import zipfile
+import zlib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -25,6 +26,9 @@ SUPPORTED_SUFFIXES = (".pcd", ".ply", ".npy", ".npz", ".bin")
 NPZ_KEY = "points"
 KITTI_BIN_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4")])
 _XYZ = ("x", "y", "z")
+#: LZF (PCD binary_compressed) expands at most ~88x (a 3-byte back-reference copies up to
+#: 264 bytes): a header whose data would unpack to more than this ratio is corrupt
+_LZF_MAX_RATIO = 100
 
 
 class LoadedPointCloud(NamedTuple):
@@ -60,12 +64,50 @@ def _as_xyz(path: Path, field: str, arr: np.ndarray) -> np.ndarray:
 
 # --- format readers: each returns (N, 3) float32, non-finite rows still in --------------
 
+def _pcd_header(fp) -> list[str]:
+    """The header lines of a PCD file as pypcd4 reads them (up to DATA, at most 10)."""
+    lines: list[str] = []
+    for bline in fp:
+        line = bline.decode("utf-8").strip()
+        if line and not line.startswith("#"):
+            lines.append(line)
+            if line.startswith("DATA") or len(lines) >= 10:
+                break
+    return lines
+
+
+def _check_pcd_size(path: Path, fp, md) -> None:
+    """Refuse a header whose POINTS do not fit the data section (before pypcd4 allocates
+    them: ``POINTS 99999999999`` would ask for a terabyte)."""
+    import pypcd4
+
+    body = path.stat().st_size - fp.tell()
+    size = md.build_dtype().itemsize
+    need = int(md.points) * size
+    if md.data == pypcd4.Encoding.BINARY and need > body:
+        if body % size:
+            raise InputError(path, "data", "corrupt or truncated PCD (data section is truncated "
+                                           "(not a whole number of points))")
+        raise InputError(path, "data", f"truncated: header says POINTS {md.points}, data "
+                                       f"holds {body // size} ({md.data.value})")
+    if md.data == pypcd4.Encoding.BINARY_COMPRESSED and md.points > 0 and body >= 8:
+        compressed, unpacked = struct.unpack("II", fp.read(8))
+        if unpacked != need or unpacked > _LZF_MAX_RATIO * max(compressed, 1) + 1024:
+            raise InputError(path, "POINTS", f"header says {md.points} points ({need} bytes) "
+                                             f"but the compressed data ({compressed} bytes) "
+                                             f"unpacks to {unpacked} bytes")
+
+
 def _read_pcd(path: Path) -> np.ndarray:
     import pypcd4
 
     try:
         with open(path, "rb") as fp:
+            _check_pcd_size(path, fp, pypcd4.MetaData.parse_header(_pcd_header(fp)))
+            fp.seek(0)
             pc = pypcd4.PointCloud.from_fileobj(fp)
+    except InputError:
+        raise
     except UnicodeDecodeError:
         raise InputError(path, "header", "not a PCD file (header is not text)") from None
     except (ValueError, RuntimeError, struct.error, KeyError, IndexError, TypeError) as e:
@@ -94,9 +136,29 @@ def _read_pcd(path: Path) -> np.ndarray:
     return _as_xyz(path, "data", np.stack([data[f] for f in _XYZ], axis=1))
 
 
+def _check_ply_ascii_counts(path: Path) -> None:
+    """Refuse an ascii PLY whose element counts exceed its lines (before plyfile allocates
+    them: ``element vertex 99999999999`` would ask for a terabyte)."""
+    data = path.read_bytes()
+    head, sep, body = data.partition(b"end_header")
+    if not sep or b"format ascii" not in head:
+        return  # binary (plyfile checks its size) or no header (plyfile says so)
+    total = 0
+    for line in head.splitlines():
+        tok = line.split()
+        if len(tok) == 3 and tok[0] == b"element" and tok[2].isdigit():
+            total += int(tok[2])
+    lines = body.count(b"\n")
+    if total > lines:
+        raise InputError(path, "data", f"corrupt or truncated PLY (early end-of-file: the "
+                                       f"header says {total} elements, the data holds {lines} "
+                                       "lines)")
+
+
 def _read_ply(path: Path) -> np.ndarray:
     import plyfile
 
+    _check_ply_ascii_counts(path)
     try:
         ply = plyfile.PlyData.read(str(path))
     except plyfile.PlyParseError as e:
@@ -122,6 +184,9 @@ def _read_npy(path: Path) -> np.ndarray:
         arr = np.load(path, allow_pickle=False)
     except (ValueError, EOFError, OSError) as e:
         raise InputError(path, "data", f"corrupt or truncated .npy ({e})") from None
+    except MemoryError:  # numpy allocates the header's shape before reading the data
+        raise InputError(path, "data", "corrupt .npy: its header claims an array larger "
+                                       "than memory") from None
     if not isinstance(arr, np.ndarray):
         raise InputError(path, "data", "not a .npy array file")
     return _as_xyz(path, "array", arr)
@@ -135,8 +200,11 @@ def _read_npz(path: Path) -> np.ndarray:
             arr = z[NPZ_KEY]
     except InputError:
         raise
-    except (zipfile.BadZipFile, ValueError, EOFError, OSError, KeyError) as e:
+    except (zipfile.BadZipFile, zlib.error, ValueError, EOFError, OSError, KeyError) as e:
         raise InputError(path, "data", f"corrupt or truncated .npz ({e})") from None
+    except MemoryError:  # numpy allocates the header's shape before reading the data
+        raise InputError(path, "data", "corrupt .npz: an array header claims an array "
+                                       "larger than memory") from None
     return _as_xyz(path, NPZ_KEY, arr)
 
 

@@ -219,6 +219,9 @@ def _load_npz(path: Path, field: str) -> _Npz:
     except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError) as e:
         reason = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise InputError(path, field, f"not a readable .npz ({reason})") from None
+    except MemoryError:  # numpy allocates an array header's shape before reading the data
+        raise InputError(path, field, "not a readable .npz: an array header claims an "
+                                      "array larger than memory") from None
 
 
 def _arrays(z: _Npz, *keys: str) -> list[np.ndarray]:

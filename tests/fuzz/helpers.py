@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import resource
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator
@@ -65,6 +66,28 @@ def scratch_dir() -> Iterator[Path]:
         shutil.rmtree(d, ignore_errors=True)
 
 
+@contextlib.contextmanager
+def memory_headroom(extra_bytes: int = 2 << 30) -> Iterator[None]:
+    """Cap the address space at its current size plus ``extra_bytes`` (Linux), so that a
+    reader trusting a header's huge count raises MemoryError (a failure the fuzzer reports)
+    instead of being killed by the OOM killer."""
+    try:
+        with open("/proc/self/status") as f:
+            vm = next(int(ln.split()[1]) * 1024 for ln in f if ln.startswith("VmSize:"))
+    except (OSError, StopIteration):
+        yield
+        return
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    cap = vm + extra_bytes
+    if hard != resource.RLIM_INFINITY:
+        cap = min(cap, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
 # --- values -----------------------------------------------------------------------------
 
 #: numbers that break parsers and range checks: signs, zero, NaN/inf, float32/64 limits,
@@ -114,6 +137,14 @@ def _unused_poison(arr: np.ndarray, value: float, where: st.DataObject) -> np.nd
             i = where.draw(st.integers(0, out.size - 1), label="poison index")
             out.reshape(-1)[i] = value
     return out
+
+
+def npy_claiming(shape: tuple[int, ...], dtype: str = "<f4", body: bytes = b"") -> bytes:
+    """A ``.npy`` file whose header claims ``shape`` of ``dtype`` but holds only ``body``."""
+    header = repr({"descr": dtype, "fortran_order": False, "shape": tuple(shape)}).encode()
+    pad = 64 - (10 + len(header) + 1) % 64
+    header += b" " * pad + b"\n"
+    return b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header + body
 
 
 def mutate_bytes(data: bytes, draw: st.DataObject) -> bytes:

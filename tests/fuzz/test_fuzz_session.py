@@ -11,6 +11,7 @@ import atexit
 import copy
 import shutil
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,7 @@ from tests.fuzz.helpers import (
     fuzz_settings,
     leaf_paths,
     mutate_bytes,
+    npy_claiming,
     result_or_input_error,
     scratch_dir,
     set_path,
@@ -194,4 +196,22 @@ def test_npz_bytes(rel, data):
     with scratch_dir() as scratch:
         d = _copy(scratch)
         (d / rel).write_bytes(mutate_bytes((d / rel).read_bytes(), data))
+        _check(d)
+
+
+@fuzz_settings(40)
+@given(file_key=st.sampled_from(NPZ_KEYS),
+       shape=st.lists(st.sampled_from([0, 1, 3, 24, 10**11, 2**62]), max_size=4).map(tuple))
+@example(file_key=("cameras/cam0.npz", "keypoints_px"), shape=(10**11, 3))  # MemoryError
+def test_npz_member_header_claims_any_shape(file_key, shape):
+    rel, key = file_key
+    with scratch_dir() as scratch:
+        d = _copy(scratch)
+        with np.load(d / rel) as z:
+            arrs = {k: z[k] for k in z.files if k != key}
+        with zipfile.ZipFile(d / rel, "w") as zf:
+            for k, a in arrs.items():
+                with zf.open(f"{k}.npy", "w") as f:
+                    np.lib.format.write_array(f, a, allow_pickle=False)
+            zf.writestr(f"{key}.npy", npy_claiming(shape, "<f8"))
         _check(d)
