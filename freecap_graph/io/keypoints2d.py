@@ -100,7 +100,7 @@ class Keypoints2DSequence:
         ids = np.array(self.frame_ids, dtype=np.int64)
         if ids.ndim != 1:
             raise ShapeError(f"frame_ids: expected shape (F,), got {ids.shape}")
-        if ids.size > 1 and not np.all(np.diff(ids) > 0):
+        if ids.size > 1 and not np.all(ids[1:] > ids[:-1]):  # np.diff wraps at int64
             raise ShapeError("frame_ids: must be strictly increasing")
         dets = tuple(tuple(frame) for frame in self.detections)
         if len(dets) != ids.size:
@@ -144,6 +144,16 @@ def _load_json(path: Path):
                                        f"{e.msg}") from None
 
 
+def _is_finite_number(v) -> bool:
+    """A JSON number (not a bool) that is finite as a float (a huge integer is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer beyond float range
+        return False
+
+
 def _keypoint_array(path: Path, field: str, values, num_keypoints_allowed: dict[int, str]
                     ) -> np.ndarray:
     """Validate a flat [x, y, c, ...] list and return it as (K, 3) float64."""
@@ -155,8 +165,11 @@ def _keypoint_array(path: Path, field: str, values, num_keypoints_allowed: dict[
     for i, v in enumerate(values):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise InputError(path, f"{field}[{i}]", f"expected a number, got {v!r}")
-        if not math.isfinite(v):
-            raise InputError(path, f"{field}[{i}]", f"value is {v} (NaN/inf not allowed)")
+        if not _is_finite_number(v):
+            if isinstance(v, float):
+                raise InputError(path, f"{field}[{i}]", f"value is {v} (NaN/inf not allowed)")
+            raise InputError(path, f"{field}[{i}]", f"an integer of {len(str(abs(v)))} digits "
+                                                    "(beyond float range)")
     kp = np.asarray(values, dtype=np.float64).reshape(-1, 3)
     bad = np.flatnonzero(kp[:, 2] < 0)
     if bad.size:
@@ -193,7 +206,10 @@ def _openpose_frame_number(path: Path) -> int:
     if m is None:
         raise InputError(path, "file name", f"no frame number in {path.name!r} (expected e.g. "
                                             f"'video_000000000012{_OPENPOSE_SUFFIX}')")
-    return int(m.group(1))
+    n = int(m.group(1))
+    if n >= 2**63:
+        raise InputError(path, "file name", f"frame number {n} is out of the int64 range")
+    return n
 
 
 def _openpose_track_id(path: Path, field: str, person_id) -> int:
@@ -317,15 +333,12 @@ def read_coco_results(json_path: str | Path) -> Keypoints2DSequence:
                              f"expected {_COCO_PERSON_CATEGORY} (person), got {category}")
         kp = _keypoint_array(path, f"{p}.keypoints", r["keypoints"], {_NUM_COCO17: "COCO-17"})
         score = r["score"]
-        if isinstance(score, bool) or not isinstance(score, (int, float)) or \
-                not math.isfinite(score):
+        if not _is_finite_number(score):
             raise InputError(path, f"{p}.score", f"expected a finite number, got {score!r}")
         track_id = _int_field(path, f"{p}.track_id", r.get("track_id", -1))
         if "bbox" in r:
             box = r["bbox"]
-            ok = isinstance(box, list) and len(box) == 4 and all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                for v in box)
+            ok = isinstance(box, list) and len(box) == 4 and all(map(_is_finite_number, box))
             if not ok or box[2] < 0 or box[3] < 0:
                 raise InputError(path, f"{p}.bbox", f"expected [x, y, w, h] with finite "
                                                     f"numbers and w, h >= 0, got {box!r}")
