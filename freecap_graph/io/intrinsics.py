@@ -94,7 +94,7 @@ def load_intrinsics(spec: str | os.PathLike | Mapping, width_px: int, height_px:
 def _number(where: Path, name: str, value) -> float:
     try:
         x = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond float
         raise InputError(where, name, f"not a number: {value!r}") from None
     if not math.isfinite(x):
         raise InputError(where, name, f"not finite: {value!r}")
@@ -135,6 +135,8 @@ def _from_file(path: Path, width_px: int, height_px: int) -> LoadedIntrinsics:
     except yaml.YAMLError as e:
         raise InputError(path, "intrinsics", f"not YAML/JSON ({str(e).splitlines()[0]})"
                          ) from None
+    except (ValueError, OverflowError, RecursionError) as e:  # a value PyYAML cannot build
+        raise InputError(path, "intrinsics", f"not YAML/JSON ({e})") from None
     if not isinstance(data, Mapping):
         raise InputError(path, "intrinsics", "expected a mapping at the top level")
     model = str(data.get("distortion_model", data.get("model", ""))).lower()
@@ -164,10 +166,15 @@ def _matrix(path: Path, key: str, node, count: int | None = None) -> np.ndarray:
         values, rows, cols = node, None, None
     try:
         arr = np.asarray(values, dtype=np.float64).ravel()
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(path, key, "not a list of numbers") from None
-    if rows is not None and cols is not None and arr.size != int(rows) * int(cols):
-        raise InputError(path, key, f"{arr.size} numbers for {rows}x{cols}")
+    if rows is not None and cols is not None:
+        if not all((isinstance(n, int) and not isinstance(n, bool))
+                   or (isinstance(n, float) and n.is_integer()) for n in (rows, cols)):
+            raise InputError(path, key, f"rows and cols must be integers, got {rows!r}, "
+                                        f"{cols!r}")
+        if arr.size != rows * cols:
+            raise InputError(path, key, f"{arr.size} numbers for {rows}x{cols}")
     if count is not None and arr.size != count:
         raise InputError(path, key, f"expected {count} numbers, got {arr.size}")
     if not np.all(np.isfinite(arr)):

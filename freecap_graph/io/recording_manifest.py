@@ -7,6 +7,7 @@ pass silently). Paths stay as written; readers take them relative to ``base``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,7 +90,8 @@ class RecordingManifest:
 
 
 def _unknown(d: Mapping, known: tuple[str, ...], path: Path, where: str) -> None:
-    extra = sorted(set(d) - set(known))
+    extra = sorted(repr(k) if not isinstance(k, str) or not k.isprintable() or not k else k
+                   for k in set(d) - set(known))  # YAML keys may be numbers, dates, ...
     if extra:
         raise InputError(path, f"{where}{extra[0]}", f"unknown key (known: {', '.join(known)})")
 
@@ -103,6 +105,16 @@ def _str(d: Mapping, key: str, path: Path, where: str, required: bool = False) -
     if not isinstance(v, str) or not v:
         raise InputError(path, f"{where}{key}", f"expected a non-empty string, got {v!r}")
     return v
+
+
+def _positive_number(v: Any) -> bool:
+    """A finite number > 0 (not a bool; an integer beyond float range is not finite)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return 0 < float(v) < math.inf
+    except OverflowError:
+        return False
 
 
 def manifest_path(recording: str | Path) -> Path:
@@ -138,8 +150,7 @@ def read_recording_manifest(recording: str | Path) -> RecordingManifest:
         raise InputError(path, "lidar", "missing, or not a mapping")
     _unknown(lid, _LIDAR_KEYS, path, "lidar.")
     rate = lid.get("rate_hz")
-    if rate is not None and (isinstance(rate, bool) or not isinstance(rate, (int, float))
-                             or not rate > 0):
+    if rate is not None and not _positive_number(rate):
         raise InputError(path, "lidar.rate_hz", f"must be a positive number, got {rate!r}")
     level = lid.get("level_ground", True)
     if not isinstance(level, bool):
