@@ -46,11 +46,15 @@ class JointReport:
 
 
 def evaluate_joints(est: JointEstimates, gt: GroundTruth, dt_s: float,
-                    track_person: dict[int, int] | None = None) -> JointReport:
+                    track_person: dict[int, int] | None = None,
+                    person_mask: np.ndarray | None = None) -> JointReport:
     """Joint errors of ``est`` (frames index-aligned with ``gt.joints_w``).
 
     ``track_person`` (track id -> person id, -1 false) replaces the index-aligned
     ``gt.lidar_track_person``, e.g. with ``TrackPairing.track_person()``.
+    ``person_mask`` ((P,) bool over ``gt.person_ids``, e.g. a coverage group of
+    ``evaluation.coverage``) scores only the tracks of those people: the others' tracks are
+    skipped (neither evaluated nor counted as false, nor in ``coverage``).
     """
     pid_index = {int(p): i for i, p in enumerate(gt.person_ids)}
     ps, pst, acc = [], [], []
@@ -65,6 +69,8 @@ def evaluate_joints(est: JointEstimates, gt: GroundTruth, dt_s: float,
         pid = track_person.get(int(tid), -1)
         if pid not in pid_index:
             false_tracks += 1
+            continue
+        if person_mask is not None and not person_mask[pid_index[pid]]:
             continue
         e = est.joints_w[p, :K]
         g = gt.joints_w[pid_index[pid], :K]
