@@ -11,12 +11,14 @@ import resource
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 
 from freecap_graph.core.forked import Forked, can_fork
 from freecap_graph.core.memory import TreeMemorySampler, tree_pss_mb
 from freecap_graph.core.types import JointEstimates, Session
+from freecap_graph.evaluation.coverage import GROUPS, CoverageGroups, truth_coverage
 from freecap_graph.evaluation.session_eval import evaluate_camera, evaluate_joints
 from freecap_graph.offline.baselines import fuse_per_frame
 from freecap_graph.offline.solve import solve_offline
@@ -42,11 +44,37 @@ def _simulate(scene: str, persons: int, cameras: int, frames: int, seed: int) ->
     return simulate(p, seed)
 
 
-def _joint_metrics(session: Session, joints_w: np.ndarray, track_ids) -> dict:
-    jr = evaluate_joints(JointEstimates(session.lidar_people.timestamps_s, track_ids, joints_w),
-                         session.ground_truth, 1.0 / session.lidar_rate_hz)
-    return {"mpjpe_ps_mm": jr.mpjpe_ps_mm, "mpjpe_pst_mm": jr.mpjpe_pst_mm,
-            "accel_err": jr.accel_err_mps2, "coverage": jr.coverage}
+def _joint_metrics(session: Session, joints_w: np.ndarray, track_ids,
+                   groups: CoverageGroups | None = None) -> dict:
+    """The all-people joint metrics, and with ``groups`` the same errors of each coverage
+    group (``{group: {mpjpe_ps_mm, mpjpe_pst_mm, frames, people}}``)."""
+    est = JointEstimates(session.lidar_people.timestamps_s, track_ids, joints_w)
+    dt = 1.0 / session.lidar_rate_hz
+    jr = evaluate_joints(est, session.ground_truth, dt)
+    out = {"mpjpe_ps_mm": jr.mpjpe_ps_mm, "mpjpe_pst_mm": jr.mpjpe_pst_mm,
+           "accel_err": jr.accel_err_mps2, "coverage": jr.coverage}
+    if groups is not None:
+        out.update(_group_metrics(est, session, groups))
+    return out
+
+
+def _group_metrics(est: JointEstimates, session: Session, groups: CoverageGroups) -> dict:
+    out = {}
+    for g in GROUPS:
+        m = groups.mask(g)
+        jr = evaluate_joints(est, session.ground_truth, 1.0 / session.lidar_rate_hz,
+                             person_mask=m)
+        out[g] = {"mpjpe_ps_mm": jr.mpjpe_ps_mm, "mpjpe_pst_mm": jr.mpjpe_pst_mm,
+                  "frames": jr.frames_evaluated, "people": int(m.sum())}
+    return out
+
+
+def coverage_by_cameras(session: Session, cameras: list[int]) -> dict[int, CoverageGroups]:
+    """Camera count C -> the true people's coverage groups for the session's first C
+    cameras (``evaluation.coverage.truth_coverage``, true camera poses)."""
+    gt = session.ground_truth
+    return {C: truth_coverage(gt, {c.camera_id: c.intrinsics for c in session.cameras[:C]},
+                              session.lidar_people.timestamps_s) for C in cameras}
 
 
 def _cam_metrics(session: Session, trajs: dict) -> dict:
@@ -61,20 +89,37 @@ def _cam_metrics(session: Session, trajs: dict) -> dict:
 
 def bench_graph_session(session: Session, cameras: list[int], params: PipelineParams,
                         online: bool = True) -> dict:
-    """All methods on one session. Returns method name -> metrics."""
+    """All methods on one session. Returns method name -> metrics.
+
+    Each method's metrics hold ``seen``, ``seen2`` and ``unseen`` (``_group_metrics``): the
+    true people's coverage groups for the cameras it uses; the camera-less methods
+    (``lidar_frontend``, ``lidar_graph``) for the most cameras, and for each camera count
+    under ``by_cameras.c<C>``, so every method of a camera count is scored on the same
+    people.
+    """
     out: dict[str, dict] = {}
     K = len(session.lidar_people.timestamps_s)
     lp = session.lidar_people
-    out["lidar_frontend"] = {**_joint_metrics(session, lp.keypoints_w, lp.track_ids),
+    cov = coverage_by_cameras(session, cameras)
+    top = cov[max(cameras)]
+
+    def no_camera(joints_w, track_ids) -> dict:
+        est = JointEstimates(lp.timestamps_s, track_ids, joints_w)
+        return {**_joint_metrics(session, joints_w, track_ids, top),
+                "by_cameras": {f"c{C}": _group_metrics(est, session, g)
+                               for C, g in cov.items()}}
+
+    out["lidar_frontend"] = {**no_camera(lp.keypoints_w, lp.track_ids),
                              "cam_ate_cm": float("nan"), "cam_rot_deg": float("nan"), "ms_per_frame": 0.0}
     match = run_matching(session, params.pcm)
     # (a') the same graph with no camera
     prob0 = make_problem(session, None, params.graph)
     t0 = time.perf_counter()
     sol0 = solve_offline(prob0, params.graph)
-    out["lidar_graph"] = {**_joint_metrics(session, sol0.joints.joints_w, prob0.track_ids),
+    ms0 = (time.perf_counter() - t0) / K * 1e3
+    out["lidar_graph"] = {**no_camera(sol0.joints.joints_w, prob0.track_ids),
                           "cam_ate_cm": float("nan"), "cam_rot_deg": float("nan"),
-                          "ms_per_frame": (time.perf_counter() - t0) / K * 1e3}
+                          "ms_per_frame": ms0}
     all_ids = [c.camera_id for c in session.cameras]
     oracle = oracle_inputs(session)
     for C in cameras:
@@ -84,19 +129,21 @@ def bench_graph_session(session: Session, cameras: list[int], params: PipelinePa
         fused = fuse_per_frame(prob, params.graph)
         ms = (time.perf_counter() - t0) / K * 1e3
         pcm_traj = {cid: match.coarse[cid] for cid in ids}
-        out[f"pcm_c{C}"] = {**_joint_metrics(session, fused, prob.track_ids),
+        out[f"pcm_c{C}"] = {**_joint_metrics(session, fused, prob.track_ids, cov[C]),
                             **_cam_metrics(session, pcm_traj), "ms_per_frame": ms}
         t0 = time.perf_counter()
         so = solve(session, prob, "offline", params, match.time_offsets_s)
         ms = (time.perf_counter() - t0) / K * 1e3
-        out[f"offline_c{C}"] = {**_joint_metrics(session, so.joints.joints_w, so.joints.track_ids),
+        out[f"offline_c{C}"] = {**_joint_metrics(session, so.joints.joints_w, so.joints.track_ids,
+                                                 cov[C]),
                                 **_cam_metrics(session, so.camera_trajectories), "ms_per_frame": ms}
         if online:
             sub = dataclasses.replace(session, cameras=session.cameras[:C])
             t0 = time.perf_counter()
             r = run_pipeline(sub, "online", params)
             ms = (time.perf_counter() - t0) / K * 1e3
-            out[f"online_c{C}"] = {**_joint_metrics(session, r.joints.joints_w, r.joints.track_ids),
+            out[f"online_c{C}"] = {**_joint_metrics(session, r.joints.joints_w, r.joints.track_ids,
+                                                    cov[C]),
                                    **_cam_metrics(session, r.camera_trajectories), "ms_per_frame": ms,
                                    "p50_ms": float(np.percentile(r.latency_ms, 50)),
                                    "p99_ms": float(np.percentile(r.latency_ms, 99))}
@@ -105,32 +152,46 @@ def bench_graph_session(session: Session, cameras: list[int], params: PipelinePa
         osol = solve_offline(oprob, oracle_params(params.graph))
         ms = (time.perf_counter() - t0) / K * 1e3
         o_cam = camera_trajectories_from_states(session, ids, osol.cameras, oracle.time_offsets_s)
-        out[f"oracle_c{C}"] = {**_joint_metrics(session, osol.joints.joints_w, oprob.track_ids),
+        out[f"oracle_c{C}"] = {**_joint_metrics(session, osol.joints.joints_w, oprob.track_ids,
+                                                cov[C]),
                                **_cam_metrics(session, o_cam), "ms_per_frame": ms}
     return out
 
 
 def _mean_dicts(ds: list[dict]) -> dict:
+    """Key-wise NaN-mean of dicts of floats (nested dicts key-wise, recursively)."""
     keys = sorted({k for d in ds for k in d})
-    return {k: float(np.nanmean([d.get(k, np.nan) for d in ds])) for k in keys}
+    out = {}
+    for k in keys:
+        vals = [d[k] for d in ds if k in d]
+        if vals and all(isinstance(v, dict) for v in vals):
+            out[k] = _mean_dicts(vals)
+        else:
+            with warnings.catch_warnings():   # a group empty in every seed: NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                out[k] = float(np.nanmean([d.get(k, np.nan) for d in ds]))
+    return out
 
 
 def run_graph_benchmark(scene: str, persons: int, cameras: list[int], frames: int,
                         seeds: list[int], params: PipelineParams = PipelineParams(),
                         online: bool = True, scaling: bool = True, progress=None) -> dict:
-    per_seed = []
+    per_seed, groups = [], []
     for s in seeds:
         t0 = time.perf_counter()
         session = _simulate(scene, persons, max(cameras), frames, s)
         sim_s = time.perf_counter() - t0
         r = bench_graph_session(session, cameras, params, online)
         per_seed.append(r)
+        groups.append({"seed": s, **{f"c{C}": g.members()
+                                     for C, g in coverage_by_cameras(session, cameras).items()}})
         log.info("seed %d done (sim %.1f s)", s, sim_s)
         if progress:
             progress(1)
     methods = {m: _mean_dicts([r[m] for r in per_seed if m in r]) for m in per_seed[0]}
     out = {"scene": scene, "persons": persons, "cameras": cameras, "frames": frames,
-           "seeds": seeds, "methods": methods, "per_seed": per_seed}
+           "seeds": seeds, "methods": methods, "per_seed": per_seed,
+           "coverage_groups": groups}
     if scaling:
         out["scaling"] = offline_scaling(scene, persons, max(cameras), frames, seeds[0])
     return out

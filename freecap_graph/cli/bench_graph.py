@@ -110,10 +110,34 @@ def run_graph(args) -> int:
     for name, m in out["methods"].items():
         print(f"{name:16s} {m['mpjpe_ps_mm']:7.1f} {m['mpjpe_pst_mm']:7.1f} {m['accel_err']:6.2f} "
               f"{m['cam_ate_cm']:7.1f} {m['cam_rot_deg']:7.2f} {m['ms_per_frame']:9.1f}")
+    for C in out["cameras"]:
+        _print_groups(out["methods"], C)
     for row in out.get("scaling", []):
         print("scaling", row)
     _write(out, args.json)
     return 0
+
+
+def _print_groups(methods: dict, C: int) -> None:
+    """The per-coverage-group table of the methods with ``C`` cameras, the camera-less
+    methods scored on the same people."""
+    from freecap_graph.evaluation.coverage import GROUPS
+
+    rows = []
+    for name, m in methods.items():
+        if name.endswith(f"_c{C}"):
+            rows.append((name, m))
+        elif f"c{C}" in m.get("by_cameras", {}):
+            rows.append((name, m["by_cameras"][f"c{C}"]))
+    if not rows:
+        return
+    people = " / ".join(f"{rows[0][1][g]['people']:.1f}" for g in GROUPS)
+    print(f"by coverage, {C} camera(s) (true poses; people {'/'.join(GROUPS)}: {people}), "
+          "MPJPE PS/PST mm")
+    print(f"{'method':16s} " + " ".join(f"{g:>13s}" for g in GROUPS))
+    for name, m in rows:
+        print(f"{name:16s} " + " ".join(f"{m[g]['mpjpe_ps_mm']:6.1f}/{m[g]['mpjpe_pst_mm']:6.1f}"
+                                        for g in GROUPS))
 
 
 def run_online(args) -> int:

@@ -11,6 +11,12 @@ The result must come from the --gt session: its ``result.json`` records the sess
 hash (``pipeline.outputs.session_content_hash``), and a --gt whose hash differs is refused
 (exit 2) unless ``--force``. A result written before hashes were recorded is evaluated with a
 warning.
+
+Errors are also given by coverage group (``evaluation.coverage``): ``seen`` / ``seen2`` /
+``unseen`` from the truth (a person in view of >= 1 / >= 2 of the result's cameras at their
+true poses for at least half of their frames; top-level keys of the JSON, when the
+truth has the camera poses), and ``by_association`` from the result's own associations (a
+track associated with >= 1 / >= 2 cameras).
 """
 
 from __future__ import annotations
@@ -119,6 +125,62 @@ def run(args) -> int:
                   f"{r['rot_median_deg']:.2f} deg ({used})")
         else:
             print(f"camera {cid}: no ATE ({r['error']}; {used})")
+    metrics.update(_coverage_metrics(res, session, track_ids, joints, pairing.track_person()))
+    if "seen" in metrics:
+        _print_groups("ground truth", "people", metrics)
+    _print_groups("the result's associations", "tracks", metrics["by_association"])
     if args.json:
         atomic_write_text(args.json, json.dumps(to_jsonable(metrics), indent=2))
     return 0
+
+
+def _print_groups(label: str, unit: str, groups: dict) -> None:
+    def one(g: str) -> str:
+        r = groups[g]
+        if not r["frames"]:
+            return f"{g} {r['people']} {unit}, no frame evaluated"
+        return (f"{g} {r['people']} {unit} PS {r['mpjpe_ps_mm']:.1f} / PST "
+                f"{r['mpjpe_pst_mm']:.1f} mm ({r['frames']} frames)")
+
+    print(f"by coverage ({label}): " + " | ".join(one(g) for g in ("seen", "seen2", "unseen")))
+
+
+def _coverage_metrics(res, session, track_ids, joints, track_person: dict[int, int]) -> dict:
+    """``seen``/``seen2``/``unseen`` from the truth (when it has every result camera's true
+    poses) and ``by_association`` from the result's associations: each group's
+    ``{mpjpe_ps_mm, mpjpe_pst_mm, frames, people}`` (``people``: tracks for the latter)."""
+    import numpy as np
+
+    from freecap_graph.core.types import JointEstimates
+    from freecap_graph.evaluation.coverage import GROUPS, association_groups, truth_coverage
+    from freecap_graph.evaluation.session_eval import evaluate_joints
+
+    gt = session.ground_truth
+    K = gt.joints_w.shape[1]
+    lp = session.lidar_people
+    times = lp.timestamps_s if lp is not None and len(lp.timestamps_s) == K \
+        else np.arange(K) / session.lidar_rate_hz
+    est = JointEstimates(times, track_ids, joints)
+    dt = 1.0 / session.lidar_rate_hz
+
+    def row(jr, n) -> dict:
+        return {"mpjpe_ps_mm": jr.mpjpe_ps_mm, "mpjpe_pst_mm": jr.mpjpe_pst_mm,
+                "frames": jr.frames_evaluated, "people": n}
+
+    out: dict = {}
+    used = {c.camera_id for c in res.cameras}
+    intr = {c.camera_id: c.intrinsics for c in session.cameras
+            if c.camera_id in used and c.camera_id in gt.camera_wTc
+            and c.camera_id in gt.camera_times_s}
+    if len(intr) == len(used):
+        cov = truth_coverage(gt, intr, times)
+        for g in GROUPS:
+            m = cov.mask(g)
+            out[g] = row(evaluate_joints(est, gt, dt, track_person, person_mask=m), int(m.sum()))
+    tg = association_groups(track_ids, res.associations)
+    out["by_association"] = {}
+    for g in GROUPS:
+        keep = set(tg.ids[tg.mask(g)].tolist())
+        tp = {t: p for t, p in track_person.items() if t in keep}
+        out["by_association"][g] = row(evaluate_joints(est, gt, dt, tp), len(keep))
+    return out
