@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import struct
+import tokenize
 import zipfile
 import zlib
 from pathlib import Path
@@ -182,7 +183,7 @@ def _read_ply(path: Path) -> np.ndarray:
 def _read_npy(path: Path) -> np.ndarray:
     try:
         arr = np.load(path, allow_pickle=False)
-    except (ValueError, EOFError, OSError) as e:
+    except (ValueError, EOFError, OSError, SyntaxError, tokenize.TokenError) as e:
         raise InputError(path, "data", f"corrupt or truncated .npy ({e})") from None
     except MemoryError:  # numpy allocates the header's shape before reading the data
         raise InputError(path, "data", "corrupt .npy: its header claims an array larger "
@@ -200,7 +201,8 @@ def _read_npz(path: Path) -> np.ndarray:
             arr = z[NPZ_KEY]
     except InputError:
         raise
-    except (zipfile.BadZipFile, zlib.error, ValueError, EOFError, OSError, KeyError) as e:
+    except (zipfile.BadZipFile, zlib.error, ValueError, EOFError, OSError, KeyError,
+            SyntaxError, tokenize.TokenError) as e:  # a header numpy cannot parse
         raise InputError(path, "data", f"corrupt or truncated .npz ({e})") from None
     except MemoryError:  # numpy allocates the header's shape before reading the data
         raise InputError(path, "data", "corrupt .npz: an array header claims an array "

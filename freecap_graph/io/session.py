@@ -30,6 +30,7 @@ import logging
 import math
 import os
 import re
+import tokenize
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -216,7 +217,8 @@ def _load_npz(path: Path, field: str) -> _Npz:
     try:
         with np.load(path, allow_pickle=False) as z:
             return _Npz(path, {k: z[k] for k in z.files})
-    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError) as e:
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError,
+            SyntaxError, tokenize.TokenError) as e:  # a header numpy cannot parse
         reason = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise InputError(path, field, f"not a readable .npz ({reason})") from None
     except MemoryError:  # numpy allocates an array header's shape before reading the data

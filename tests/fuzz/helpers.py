@@ -139,9 +139,13 @@ def _unused_poison(arr: np.ndarray, value: float, where: st.DataObject) -> np.nd
     return out
 
 
-def npy_claiming(shape: tuple[int, ...], dtype: str = "<f4", body: bytes = b"") -> bytes:
-    """A ``.npy`` file whose header claims ``shape`` of ``dtype`` but holds only ``body``."""
-    header = repr({"descr": dtype, "fortran_order": False, "shape": tuple(shape)}).encode()
+def npy_claiming(shape: tuple[int, ...], dtype: str = "<f4", body: bytes = b"",
+                 header: str | None = None) -> bytes:
+    """A ``.npy`` file whose header claims ``shape`` of ``dtype`` (or is the text
+    ``header``) but holds only ``body``."""
+    if header is None:
+        header = repr({"descr": dtype, "fortran_order": False, "shape": tuple(shape)})
+    header = header.encode("utf-8", "replace")
     pad = 64 - (10 + len(header) + 1) % 64
     header += b" " * pad + b"\n"
     return b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header + body

@@ -155,3 +155,26 @@ def test_npy_header_claims_any_shape(shape, dtype, body, npz):
         else:
             p.write_bytes(raw)
         _read(p.suffix, p.read_bytes())
+
+
+GOOD_HEADER = "{'descr': '<f4', 'fortran_order': False, 'shape': (4, 3), }"
+
+
+@fuzz_settings(100)
+@given(header=st.one_of(st.text(max_size=80), st.builds(
+    lambda i, c: GOOD_HEADER[:i] + c + GOOD_HEADER[i + 1:], st.integers(0, len(GOOD_HEADER)),
+    st.sampled_from("(){}[]:,'\"0-9e. \\"))), npz=st.booleans())
+@example(header=GOOD_HEADER.replace(":", "(", 1), npz=False)  # SyntaxError from numpy
+@example(header=GOOD_HEADER.replace(":", "(", 1), npz=True)
+def test_npy_header_text(header, npz):
+    import zipfile
+
+    raw = npy_claiming((), body=bytes(48), header=header)
+    with scratch_dir() as d:
+        p = d / ("c.npz" if npz else "c.npy")
+        if npz:
+            with zipfile.ZipFile(p, "w") as z:
+                z.writestr("points.npy", raw)
+        else:
+            p.write_bytes(raw)
+        _read(p.suffix, p.read_bytes())

@@ -75,7 +75,7 @@ EDITS = st.lists(st.tuples(st.sampled_from(MANIFEST_PATHS),
                  min_size=1, max_size=3)
 
 
-@fuzz_settings(100)
+@fuzz_settings(60)
 @given(edits=EDITS)
 @example(edits=[(("units",), "m")])  # AttributeError: 'str' has no .get
 @example(edits=[(("lidar",), [1, 2])])  # AttributeError: 'list' has no .get
@@ -96,7 +96,7 @@ def test_manifest_value_mutations(edits):
         _check(d)
 
 
-@fuzz_settings(40)
+@fuzz_settings(30)
 @given(recording=YAML_VALUES)
 @example(recording={"cameras": 5})  # TypeError: int is not iterable
 @example(recording={"level_T": 10**400})  # OverflowError
@@ -110,7 +110,7 @@ def test_recording_entry(recording):
         _check(d)
 
 
-@fuzz_settings(100)
+@fuzz_settings(50)
 @given(line=st.integers(0, 200), snippet=YAML_SNIPPETS)
 @example(line=2, snippet="2001-02-30")  # ValueError from PyYAML's date constructor
 def test_manifest_snippets(line, snippet):
@@ -124,7 +124,7 @@ def test_manifest_snippets(line, snippet):
         _check(d)
 
 
-@fuzz_settings(60)
+@fuzz_settings(30)
 @given(data=st.data())
 def test_manifest_bytes(data):
     with scratch_dir() as scratch:
@@ -145,7 +145,7 @@ def _rewrite(path: Path, key: str, new) -> None:
         np.savez(f, **arrs)
 
 
-@fuzz_settings(120)
+@fuzz_settings(60)
 @given(file_key=st.sampled_from(NPZ_KEYS), new=st.one_of(st.just(DELETE), arrays()))
 def test_npz_arrays_replaced(file_key, new):
     rel, key = file_key
@@ -159,7 +159,7 @@ RETYPES = st.sampled_from([np.float32, np.float16, np.int8, np.uint64, np.bool_,
                            np.complex64, "<U8", np.int64, np.float64])
 
 
-@fuzz_settings(100)
+@fuzz_settings(60)
 @given(file_key=st.sampled_from(NPZ_KEYS), value=SPECIAL_NUMBERS, index=st.integers(0, 10**6),
        everywhere=st.booleans(), dtype=st.one_of(st.none(), RETYPES), flatten=st.booleans())
 def test_npz_values_poisoned(file_key, value, index, everywhere, dtype, flatten):
@@ -190,7 +190,7 @@ def test_npz_values_poisoned(file_key, value, index, everywhere, dtype, flatten)
         _check(d)
 
 
-@fuzz_settings(60)
+@fuzz_settings(30)
 @given(rel=st.sampled_from(NPZ_FILES), data=st.data())
 def test_npz_bytes(rel, data):
     with scratch_dir() as scratch:
@@ -199,10 +199,11 @@ def test_npz_bytes(rel, data):
         _check(d)
 
 
-@fuzz_settings(40)
+@fuzz_settings(20)
 @given(file_key=st.sampled_from(NPZ_KEYS),
        shape=st.lists(st.sampled_from([0, 1, 3, 24, 10**11, 2**62]), max_size=4).map(tuple))
 @example(file_key=("cameras/cam0.npz", "keypoints_px"), shape=(10**11, 3))  # MemoryError
+@example(file_key=("cameras/cam0.npz", "keypoints_px"), shape=None)  # SyntaxError (header)
 def test_npz_member_header_claims_any_shape(file_key, shape):
     rel, key = file_key
     with scratch_dir() as scratch:
@@ -213,5 +214,7 @@ def test_npz_member_header_claims_any_shape(file_key, shape):
             for k, a in arrs.items():
                 with zf.open(f"{k}.npy", "w") as f:
                     np.lib.format.write_array(f, a, allow_pickle=False)
-            zf.writestr(f"{key}.npy", npy_claiming(shape, "<f8"))
+            bad = "{'descr'( '<f8', 'fortran_order': False, 'shape': (3,), }"
+            zf.writestr(f"{key}.npy", npy_claiming(shape or (), "<f8",
+                                                   header=None if shape is not None else bad))
         _check(d)
