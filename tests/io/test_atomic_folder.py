@@ -118,13 +118,18 @@ def test_lock_refuses_another_process_and_reenters_in_this_thread(tmp_path):
 def test_a_forked_child_does_not_keep_the_lock(tmp_path):
     out = tmp_path / "res"
     r, w = os.pipe()
+    ready_r, ready_w = os.pipe()
     with folder_lock(out):
         pid = os.fork()
         if pid == 0:  # the child outlives the lock's holder below
             os.close(w)
+            os.write(ready_w, b"x")   # running: the at-fork hook has run in this child
             os.read(r, 1)
             os._exit(0)
+        os.read(ready_r, 1)          # (on a loaded machine the child may start late)
     os.close(r)
+    os.close(ready_r)
+    os.close(ready_w)
     try:
         with folder_lock(out):  # the parent let go; the living child holds nothing
             pass
