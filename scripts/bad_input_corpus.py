@@ -743,22 +743,28 @@ def out_case(kind: str):
             out, prefix = d / "ro" / "out", NO_DAC
         c = ctx.cli("run", ctx.base["t0"], "--out", out, prefix=prefix)
         if c.rc != 0 and "MPJPE" in c.stderr:
-            c = dataclasses.replace(c, stderr=c.stderr + f"\n(after the solve, {c.wall_s:.0f} s)")
+            c = dataclasses.replace(c, shown=f"{c.shown}  # refused after the solve, "
+                                             f"{c.wall_s:.0f} s")
         return Trial((c,), folder_whole(out) if c.rc == 0 else None)
     return case
 
 
-def eval_check(ctx: Ctx, d: Path) -> tuple[bool, str]:
-    """The metrics eval wrote to d/e.json are finite and near the clean run's."""
+def eval_check(ctx: Ctx, d: Path, stdout: str, limit: bool = True) -> tuple[bool, str]:
+    """The metrics eval printed and wrote to d/e.json are finite (and, with ``limit``, near
+    the clean tiny run's)."""
     try:
         e = json.loads((d / "e.json").read_text())
         pst = float(e["joints"]["mpjpe_pst_mm"])
         ate = {c: float(v["trans_rmse_cm"]) for c, v in e["cameras"].items()}
+        ate.update({f"{c} ({a})": float("nan") if v["trans_rmse_cm"] is None
+                    else float(v["trans_rmse_cm"]) for c, per in e.get("camera_ate", {}).items()
+                    for a, v in per.items()})
     except Exception as ex:  # noqa: BLE001
         return False, f"no metrics ({type(ex).__name__})"
     ref = json.loads((ctx.root / "ref" / "t0_eval.json").read_text())["joints"]["mpjpe_pst_mm"]
     bad = [f"camera {c} ATE {v}" for c, v in ate.items() if not np.isfinite(v)]
-    if not np.isfinite(pst) or pst > max(2 * ref, ref + 80):
+    bad += [f"prints {x.strip()!r}" for x in stdout.splitlines() if re.search(r"\bnan\b", x)]
+    if not np.isfinite(pst) or (limit and pst > max(2 * ref, ref + 80)):
         bad.append(f"PST {pst:.0f} mm (clean {ref:.0f})")
     return (not bad, "; ".join(bad) if bad else f"PST {pst:.0f} mm (clean {ref:.0f})")
 
@@ -771,7 +777,7 @@ def ref_copy(ctx: Ctx, d: Path, key=("t0", "offline"), name: str = "r") -> Path:
 
 def eval_flow(ctx: Ctx, d: Path, r: Path, gt: Path, must_complain: bool = False) -> Trial:
     c = ctx.cli("eval", r, "--gt", gt, "--json", d / "e.json")
-    return Trial((c,), eval_check(ctx, d) if c.rc == 0 else None, must_complain)
+    return Trial((c,), eval_check(ctx, d, c.stdout) if c.rc == 0 else None, must_complain)
 
 
 def wrong_gt_case(ctx: Ctx, d: Path) -> Trial:
@@ -779,15 +785,13 @@ def wrong_gt_case(ctx: Ctx, d: Path) -> Trial:
 
 
 def invalid_frame_case(ctx: Ctx, d: Path) -> Trial:
-    """A result whose cam0 has one invalid frame (its hash in result.json kept true)."""
-    r = ref_copy(ctx, d)
-    f = r / "cameras" / "cam0_all.npz"
-    edit_npz(f, lambda z: (z.update(valid=z["valid"].copy()), z["valid"].__setitem__(5, False)))
-    meta = json.loads((r / "result.json").read_text())
-    if "sha256" in meta:
-        meta["sha256"]["cameras/cam0_all.npz"] = sha256(f)
-        (r / "result.json").write_text(json.dumps(meta, indent=1))
-    return eval_flow(ctx, d, r, ctx.base["t0"])
+    """eval of a result whose camera has invalid frames (humanm3_like: cam0, 2 of 115)."""
+    r = ref_copy(ctx, d, ("h", "offline"))
+    valid = [np.load(f)["valid"] for f in sorted((r / "cameras").glob("*_all.npz"))]
+    if all(v.all() for v in valid):
+        raise RuntimeError("the reference result has no invalid camera frame")
+    c = ctx.cli("eval", r, "--gt", ctx.base["h"], "--json", d / "e.json")
+    return Trial((c,), eval_check(ctx, d, c.stdout, limit=False) if c.rc == 0 else None)
 
 
 def no_gt_case(ctx: Ctx, d: Path) -> Trial:
@@ -853,7 +857,7 @@ def killed_rerun_case(ctx: Ctx, d: Path) -> Trial:
     c = dataclasses.replace(c, shown=f"{ctx.show(note)}; {c.shown}")
     if c.rc != 0:
         return Trial((c,), (state in ("old", "new"), f"folder left {state}"))
-    ok = eval_check(ctx, d)
+    ok = eval_check(ctx, d, c.stdout)
     return Trial((c,), (state == "new" and ok[0], f"folder left {state}; {ok[1]}"))
 
 
@@ -955,7 +959,7 @@ def other_cases() -> list[tuple[str, Callable]]:
         ("--out /proc/x", out_case("proc")),
         ("--out not writable (no CAP_DAC_OVERRIDE)", out_case("ro")),
         ("eval with the wrong --gt (another seed)", wrong_gt_case),
-        ("eval, a camera with one invalid frame", invalid_frame_case),
+        ("eval, a camera with invalid frames", invalid_frame_case),
         ("eval, --gt without ground truth", no_gt_case),
         ("eval, result folder missing",
          lambda ctx, d: plain(ctx, d, "eval", d / "nope", "--gt", ctx.base["t0"])),
@@ -1114,7 +1118,8 @@ def main() -> int:
     ap.add_argument("--code", type=Path, default=Path(__file__).resolve().parents[1],
                     help="checkout whose freecap_graph is tested (default: this repository)")
     ap.add_argument("--json", type=Path, help="write the outcomes here")
-    ap.add_argument("--only", help="run the cases whose name contains this")
+    ap.add_argument("--only", action="append",
+                    help="run the cases whose name contains this (repeatable)")
     ap.add_argument("--keep", action="store_true", help="keep the work folder")
     ap.add_argument("--timeout-s", type=float, default=180.0, help="per command")
     args = ap.parse_args()
@@ -1126,7 +1131,8 @@ def main() -> int:
     t0 = time.perf_counter()
     try:
         setup(ctx)
-        cases = [c for c in all_cases() if not args.only or args.only in c[1]]
+        cases = [c for c in all_cases() if not args.only
+                 or any(o in c[1] for o in args.only)]
         outcomes = []
         for i, (group, name, fn) in enumerate(cases):
             o = run_case(ctx, i, group, name, fn)
