@@ -758,7 +758,7 @@ def eval_check(ctx: Ctx, d: Path, stdout: str, limit: bool = True) -> tuple[bool
         ate = {c: float(v["trans_rmse_cm"]) for c, v in e["cameras"].items()}
         ate.update({f"{c} ({a})": float("nan") if v["trans_rmse_cm"] is None
                     else float(v["trans_rmse_cm"]) for c, per in e.get("camera_ate", {}).items()
-                    for a, v in per.items()})
+                    for a, v in per.items() if isinstance(v, dict)})
     except Exception as ex:  # noqa: BLE001
         return False, f"no metrics ({type(ex).__name__})"
     ref = json.loads((ctx.root / "ref" / "t0_eval.json").read_text())["joints"]["mpjpe_pst_mm"]
