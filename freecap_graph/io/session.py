@@ -318,6 +318,21 @@ def _checked_rate(rate_hz: float, t: np.ndarray, mpath: Path, field: str) -> flo
     return rate_hz
 
 
+_MANIFEST_KEYS = ("format", "schema_version", "name", "units", "world_frame", "lidar",
+                  "cameras", "ground_truth", "recording")
+_LIDAR_KEYS = ("rate_hz", "keypoint_convention", "people", "scans")
+_CAMERA_KEYS = ("id", "rate_hz", "keypoint_convention", "intrinsics", "observations")
+
+
+def _warn_unknown(d: dict, known: tuple[str, ...], mpath: Path, where: str) -> None:
+    """Keys a newer writer may add are read past, but said (a typo is not silent)."""
+    extra = sorted(str(k) for k in d if k not in known)
+    if extra:
+        logger.warning("%s: %s: keys this freecap-graph does not know are ignored: %s "
+                       "(known: %s)", mpath, where or "<root>", ", ".join(extra),
+                       ", ".join(known))
+
+
 def read_manifest(session_dir: str | Path) -> dict:
     """The checked header of a session's manifest (format, schema version, units).
 
@@ -347,6 +362,10 @@ def read_manifest(session_dir: str | Path) -> dict:
     if units.get("length", "m") != "m":
         raise InputError(mpath, "units.length",
                          f"only metres are supported, got {units['length']!r}")
+    if m.get("world_frame", "lidar") != "lidar":
+        raise InputError(mpath, "world_frame",
+                         f"the world frame is the LiDAR's ('lidar'), got {m['world_frame']!r}")
+    _warn_unknown(m, _MANIFEST_KEYS, mpath, "")
     return m
 
 
@@ -413,6 +432,7 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True,
     m = read_manifest(root)
     mpath = root / MANIFEST
     lid = _mapping(_req(m, "lidar", mpath, ""), mpath, "lidar")
+    _warn_unknown(lid, _LIDAR_KEYS, mpath, "lidar")
     lconv = lid.get("keypoint_convention", "smpl24")
     if lconv != "smpl24":
         raise InputError(mpath, "lidar.keypoint_convention",
@@ -450,6 +470,7 @@ def read_session(session_dir: str | Path, *, load_scans: bool = True,
     for i, ci in enumerate(cam_list):
         prefix = f"cameras[{i}]."
         cid = check_camera_id(str(_req(ci, "id", mpath, prefix)), mpath, prefix + "id")
+        _warn_unknown(ci, _CAMERA_KEYS, mpath, prefix.rstrip("."))
         if cid in seen:
             raise InputError(mpath, prefix + "id", f"duplicate camera id {cid!r}")
         seen.add(cid)

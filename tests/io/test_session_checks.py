@@ -242,3 +242,36 @@ def test_rate_that_contradicts_the_timestamps_is_replaced(session_dir, caplog):
 def test_consistent_rates_are_kept_exactly(session_dir):
     r = read_session(session_dir)
     assert r.lidar_rate_hz == 10.0 and [c.rate_hz for c in r.cameras] == [30.0, 30.0]
+
+
+def test_unknown_manifest_keys_are_said_and_a_camera_world_frame_refused(tmp_path, caplog):
+    import yaml
+
+    from freecap_graph.io.session import read_session, write_session
+    from tests.conftest import make_random_session
+
+    s = write_session(make_random_session(cams=1), tmp_path / "s")
+    m = yaml.safe_load((s / "session.yaml").read_text())
+    m["extra_key"] = 1
+    m["cameras"][0]["fps"] = 30
+    (s / "session.yaml").write_text(yaml.safe_dump(m))
+    with caplog.at_level("WARNING", logger="freecap_graph.io.session"):
+        read_session(s)
+    assert "extra_key" in caplog.text and "cameras[0]" in caplog.text and "fps" in caplog.text
+    m["world_frame"] = "camera"
+    (s / "session.yaml").write_text(yaml.safe_dump(m))
+    with pytest.raises(InputError, match="world_frame"):
+        read_session(s)
+
+
+def test_a_closed_pipe_ends_validate_quietly(tmp_path):
+    import subprocess
+    import sys
+
+    from freecap_graph.io.session import write_session
+    from tests.conftest import make_random_session
+
+    s = write_session(make_random_session(cams=2), tmp_path / "s")
+    r = subprocess.run(f"{sys.executable} -m freecap_graph.cli.main validate {s} | true",
+                       shell=True, capture_output=True, text=True, executable="/bin/bash")
+    assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr, r.stderr
