@@ -192,3 +192,15 @@ def set_path(obj: Any, path: tuple, value: Any) -> None:
 
 
 DELETE = _DELETE
+
+
+def edited(doc: Any, edits) -> Any:
+    """A deep copy of ``doc`` with each ``(path, value)`` of ``edits`` applied where the
+    path is one of its leaves (``DELETE`` removes it)."""
+    import copy
+
+    doc = copy.deepcopy(doc)
+    for path, value in edits:
+        if path in leaf_paths(doc):
+            set_path(doc, path, value if value is DELETE else copy.deepcopy(value))
+    return doc

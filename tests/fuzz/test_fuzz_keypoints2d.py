@@ -7,7 +7,6 @@ The ``@example`` rows are the crashes this fuzzer found before the readers were 
 
 from __future__ import annotations
 
-import copy
 import json
 
 from hypothesis import example, given
@@ -22,12 +21,12 @@ from tests.fuzz.helpers import (
     DELETE,
     SPECIAL_NUMBERS,
     YAML_VALUES,
+    edited,
     fuzz_settings,
     leaf_paths,
     mutate_bytes,
     result_or_input_error,
     scratch_dir,
-    set_path,
 )
 
 OPENPOSE_DOC = {"version": 1.3, "people": [
@@ -39,14 +38,6 @@ COCO_DOC = [
     {"image_id": 0, "category_id": 1, "keypoints": [1.0] * 51, "score": 0.5},
 ]
 JSON_VALUES = st.one_of(st.just(DELETE), YAML_VALUES, SPECIAL_NUMBERS)
-
-
-def _edit(doc, edits):
-    doc = copy.deepcopy(doc)
-    for path, value in edits:
-        if path in leaf_paths(doc):
-            set_path(doc, path, value if value is DELETE else copy.deepcopy(value))
-    return doc
 
 
 def _check(fn, path):
@@ -63,7 +54,7 @@ def _check(fn, path):
 @example(edits=[((0, "bbox", 0), -(10**400))])
 def test_coco_values(edits):
     with scratch_dir() as d:
-        (d / "r.json").write_text(json.dumps(_edit(COCO_DOC, edits)))
+        (d / "r.json").write_text(json.dumps(edited(COCO_DOC, edits)))
         _check(read_coco_results, d / "r.json")
 
 
@@ -78,7 +69,7 @@ def test_openpose_values_and_names(edits, names):
     with scratch_dir() as d:
         for n in names:
             p = d / f"{n}_keypoints.json"
-            p.write_text(json.dumps(_edit(OPENPOSE_DOC, edits)))
+            p.write_text(json.dumps(edited(OPENPOSE_DOC, edits)))
         _check(read_openpose_folder, d)
 
 

@@ -7,7 +7,6 @@ The ``@example`` rows are the crashes this fuzzer found before the readers were 
 
 from __future__ import annotations
 
-import copy
 import json
 
 import yaml
@@ -21,12 +20,12 @@ from tests.fuzz.helpers import (
     SPECIAL_NUMBERS,
     YAML_SNIPPETS,
     YAML_VALUES,
+    edited,
     fuzz_settings,
     leaf_paths,
     mutate_bytes,
     result_or_input_error,
     scratch_dir,
-    set_path,
 )
 
 MANIFEST = {
@@ -40,14 +39,6 @@ MANIFEST = {
     "ground_truth": "gt_session",
 }
 VALUES = st.one_of(st.just(DELETE), YAML_VALUES, SPECIAL_NUMBERS)
-
-
-def _edited(doc, edits):
-    doc = copy.deepcopy(doc)
-    for path, value in edits:
-        if path in leaf_paths(doc):
-            set_path(doc, path, value if value is DELETE else copy.deepcopy(value))
-    return doc
 
 
 def _manifest(text: str | bytes):
@@ -66,7 +57,7 @@ def _manifest(text: str | bytes):
 @example(edits=[(("lidar", "rate_hz"), 10**400)], extra={})  # OverflowError (float())
 @example(edits=[(("format",), "freecap-recording")], extra={1: 2})  # sorted() int and str
 def test_manifest_values(edits, extra):
-    doc = _edited(MANIFEST, edits)
+    doc = edited(MANIFEST, edits)
     doc.update(extra)
     _manifest(yaml.safe_dump(doc, allow_unicode=True))
 
@@ -118,12 +109,12 @@ def test_intrinsics_values(which, data, size, as_json):
     doc = {"ros": ROS, "plain": PLAIN, "mapping": MAPPING, "hfov": {"hfov_deg": 60}}[which]
     if data is None:  # the explicit example: each edit that crashed, one at a time
         for edit in _EXAMPLES:
-            _run_intrinsics(which, _edited(MAPPING if edit[0][0] in MAPPING else ROS,
+            _run_intrinsics(which, edited(MAPPING if edit[0][0] in MAPPING else ROS,
                                            [edit]), size, as_json)
         return
     edits = data.draw(st.lists(st.tuples(st.sampled_from(leaf_paths(doc)), VALUES),
                                min_size=1, max_size=3), label="edits")
-    _run_intrinsics(which, _edited(doc, edits), size, as_json)
+    _run_intrinsics(which, edited(doc, edits), size, as_json)
 
 
 #: edits that crashed load_intrinsics before its fix

@@ -12,6 +12,7 @@ from freecap_graph.io.errors import InputError
 from freecap_graph.io.lidar_sweeps import open_lidar_sweeps
 from freecap_graph.io.pointcloud import write_point_cloud
 from freecap_graph.io.rosbag import write_pointcloud_bag
+from tests.io.expect import expect_input_error
 
 
 def _clouds(n: int = 3) -> list[np.ndarray]:
@@ -20,14 +21,6 @@ def _clouds(n: int = 3) -> list[np.ndarray]:
     rng = np.random.default_rng(11)
     return [np.tile(rng.normal(scale=3.0, size=(5, 3)), (4 + k, 1)).astype(np.float32)
             for k in range(n)]
-
-
-def _expect(call, field: str, words: str) -> InputError:
-    with pytest.raises(InputError) as ei:
-        call()
-    assert ei.value.field == field, str(ei.value)
-    assert words in ei.value.reason, str(ei.value)
-    return ei.value
 
 
 def _pcd_writer(encoding):
@@ -77,7 +70,7 @@ def test_kitti_bin_reads_xyz_and_ignores_intensity(tmp_path):
     sweeps = open_lidar_sweeps(tmp_path, rate_hz=10.0)
     np.testing.assert_array_equal(sweeps.read(0), rec[[0, 2], :3])
     (tmp_path / "000001.bin").write_bytes(rec.tobytes()[:-3])
-    _expect(lambda: sweeps.read(1), "data", "not a whole number of KITTI records")
+    expect_input_error(lambda: sweeps.read(1), "data", "not a whole number of KITTI records")
 
 
 @pytest.mark.parametrize("names, unit, times", [
@@ -103,28 +96,28 @@ def test_filename_units_detected(tmp_path, names, unit, times):
 def test_frame_counter_needs_rate(tmp_path):
     for k, cloud in enumerate(_clouds()):
         write_point_cloud(tmp_path / f"sweep_{k:06d}.pcd", cloud)
-    _expect(lambda: open_lidar_sweeps(tmp_path), "timestamps", "frame counter")
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path), "timestamps", "frame counter")
     sweeps = open_lidar_sweeps(tmp_path, rate_hz=20.0)
     np.testing.assert_allclose(sweeps.timestamps_s, [0.0, 0.05, 0.1], rtol=0, atol=1e-15)
     assert sweeps.time_source == "filename (frame number at 20 Hz)"
-    _expect(lambda: open_lidar_sweeps(tmp_path, rate_hz=0.0), "rate_hz", "> 0")
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path, rate_hz=0.0), "rate_hz", "> 0")
 
 
 def test_filename_errors(tmp_path):
     for name in ("a_10", "a_15", "a_20"):  # step 5: no unit puts it in 0.02-1 s
         write_point_cloud(tmp_path / f"{name}.npy", np.zeros((1, 3)))
-    _expect(lambda: open_lidar_sweeps(tmp_path), "timestamps", "in none of s, ms, µs, ns")
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path), "timestamps", "in none of s, ms, µs, ns")
     (tmp_path / "b_15.npy").write_bytes((tmp_path / "a_15.npy").read_bytes())
-    _expect(lambda: open_lidar_sweeps(tmp_path, rate_hz=10.0), "timestamps",
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path, rate_hz=10.0), "timestamps",
             "have the same time")
     (tmp_path / "nodigits.npy").write_bytes((tmp_path / "a_15.npy").read_bytes())
-    e = _expect(lambda: open_lidar_sweeps(tmp_path), "timestamps", "no number")
+    e = expect_input_error(lambda: open_lidar_sweeps(tmp_path), "timestamps", "no number")
     assert e.path.endswith("nodigits.npy")
     one = tmp_path / "one"
     one.mkdir()
     write_point_cloud(one / "100.pcd", np.zeros((1, 3)))
-    _expect(lambda: open_lidar_sweeps(one), "timestamps", "one sweep")
-    _expect(lambda: open_lidar_sweeps(one, timestamps="bag"), "timestamps", "needs a bag")
+    expect_input_error(lambda: open_lidar_sweeps(one), "timestamps", "one sweep")
+    expect_input_error(lambda: open_lidar_sweeps(one, timestamps="bag"), "timestamps", "needs a bag")
 
 
 def test_csv_times_in_file_order_with_header(tmp_path):
@@ -139,19 +132,19 @@ def test_csv_times_in_file_order_with_header(tmp_path):
     assert sweeps.timestamps_s.tolist() == [10.0, 10.1, 10.25]
     np.testing.assert_array_equal(sweeps.read(2), clouds[1])  # s10
     (tmp_path / "back.csv").write_text("10.0\n9.9\n10.2\n")
-    e = _expect(lambda: open_lidar_sweeps(folder, timestamps="csv:back.csv", base=tmp_path),
+    e = expect_input_error(lambda: open_lidar_sweeps(folder, timestamps="csv:back.csv", base=tmp_path),
                 "line 2", "goes backwards")
     assert e.path.endswith("back.csv")
     (tmp_path / "rep.csv").write_text("10.0\n10.0\n10.2\n")
-    _expect(lambda: open_lidar_sweeps(folder, timestamps="csv:rep.csv", base=tmp_path),
+    expect_input_error(lambda: open_lidar_sweeps(folder, timestamps="csv:rep.csv", base=tmp_path),
             "line 2", "repeats")
     (tmp_path / "short.csv").write_text("10.0\n10.1\n")
-    _expect(lambda: open_lidar_sweeps(folder, timestamps="csv:short.csv", base=tmp_path),
+    expect_input_error(lambda: open_lidar_sweeps(folder, timestamps="csv:short.csv", base=tmp_path),
             "timestamps", "2 times for 3 sweeps")
     (tmp_path / "nan.csv").write_text("t\n10.0\nabc\n10.2\n")
-    _expect(lambda: open_lidar_sweeps(folder, timestamps="csv:nan.csv", base=tmp_path),
+    expect_input_error(lambda: open_lidar_sweeps(folder, timestamps="csv:nan.csv", base=tmp_path),
             "line 3", "not a number")
-    _expect(lambda: open_lidar_sweeps(folder, timestamps="csv:none.csv", base=tmp_path),
+    expect_input_error(lambda: open_lidar_sweeps(folder, timestamps="csv:none.csv", base=tmp_path),
             "timestamps", "not found")
 
 
@@ -166,24 +159,24 @@ def test_csv_name_time_rows_sorted_by_time(tmp_path):
     assert [f.stem for f in sweeps.files] == ["c", "b", "a"]
     np.testing.assert_array_equal(sweeps.read(0), clouds[2])
     csv.write_text("c.npy,5.5\nzz.npy,7.0\nb.npy,6.0\n")
-    _expect(lambda: open_lidar_sweeps(tmp_path, timestamps=f"csv:{csv}"), "line 2",
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path, timestamps=f"csv:{csv}"), "line 2",
             "no sweep file named 'zz.npy'")
     csv.write_text("c.npy,5.5\nb.npy,6.0\n")
-    _expect(lambda: open_lidar_sweeps(tmp_path, timestamps=f"csv:{csv}"), "timestamps",
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path, timestamps=f"csv:{csv}"), "timestamps",
             "no time for 1 sweeps (first: a.npy)")
     csv.write_text("c.npy,5.5\na.npy,6.0\nb.npy,6.0\n")
-    _expect(lambda: open_lidar_sweeps(tmp_path, timestamps=f"csv:{csv}"), "timestamps",
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path, timestamps=f"csv:{csv}"), "timestamps",
             "same time")
 
 
 def test_source_errors(tmp_path):
-    _expect(lambda: open_lidar_sweeps(tmp_path / "nope"), "source", "not found")
-    _expect(lambda: open_lidar_sweeps(tmp_path), "source", "no sweep files")
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path / "nope"), "source", "not found")
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path), "source", "no sweep files")
     write_point_cloud(tmp_path / "1.pcd", np.zeros((1, 3)))
     write_point_cloud(tmp_path / "2.ply", np.zeros((1, 3)))
-    _expect(lambda: open_lidar_sweeps(tmp_path), "source", "mixed sweep file types")
-    _expect(lambda: open_lidar_sweeps(tmp_path / "1.pcd"), "source", "expected a folder")
-    _expect(lambda: open_lidar_sweeps(tmp_path, timestamps="gps"), "timestamps", "'gps'")
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path), "source", "mixed sweep file types")
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path / "1.pcd"), "source", "expected a folder")
+    expect_input_error(lambda: open_lidar_sweeps(tmp_path, timestamps="gps"), "timestamps", "'gps'")
 
 
 def test_unreadable_sweep_raises_on_read(tmp_path):
@@ -222,14 +215,14 @@ def test_bag_times_from_csv_and_bag_errors(tmp_path):
     assert sweeps.timestamps_s.tolist() == [50.0, 50.5]
     np.testing.assert_array_equal(sweeps.read(1), clouds[1])
     (tmp_path / "n.csv").write_text("a,50.0\nb,50.5\n")
-    _expect(lambda: open_lidar_sweeps(bag, timestamps="csv:n.csv", base=tmp_path),
+    expect_input_error(lambda: open_lidar_sweeps(bag, timestamps="csv:n.csv", base=tmp_path),
             "timestamps", "name,time rows are for a folder")
-    _expect(lambda: open_lidar_sweeps(bag, topic="/cloud"), "topic", "no topic '/cloud'")
-    _expect(lambda: open_lidar_sweeps(bag, timestamps="filename"), "timestamps",
+    expect_input_error(lambda: open_lidar_sweeps(bag, topic="/cloud"), "topic", "no topic '/cloud'")
+    expect_input_error(lambda: open_lidar_sweeps(bag, timestamps="filename"), "timestamps",
             "needs a folder")
     dup = tmp_path / "dup"
     write_pointcloud_bag(dup, "/points", [2.0, 2.0], clouds)
-    _expect(lambda: open_lidar_sweeps(dup), "timestamps", "same time 2.0")
+    expect_input_error(lambda: open_lidar_sweeps(dup), "timestamps", "same time 2.0")
 
 
 def test_bag_source_pickles_and_reopens(tmp_path):

@@ -10,7 +10,6 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from freecap_graph.io.errors import InputError
 from freecap_graph.io.rosbag import (
     POINTCLOUD2,
     BagTopic,
@@ -22,6 +21,7 @@ from freecap_graph.io.rosbag import (
     s_to_ns,
     write_pointcloud_bag,
 )
+from tests.io.expect import expect_input_error
 
 TIMES_S = [1699999999.1, 1699999999.2]
 
@@ -31,14 +31,6 @@ def _clouds() -> list[np.ndarray]:
     a = rng.normal(scale=4.0, size=(50, 3)).astype(np.float32)
     b = rng.normal(scale=4.0, size=(7, 3)).astype(np.float32)
     return [a, b]
-
-
-def _expect(call, field: str, words: str) -> InputError:
-    with pytest.raises(InputError) as ei:
-        call()
-    assert ei.value.field == field, str(ei.value)
-    assert words in ei.value.reason, str(ei.value)
-    return ei.value
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3", "ros1"])
@@ -117,16 +109,16 @@ def _xyz_msg(**over):
 
 
 def test_decode_errors_name_the_field():
-    _expect(lambda: read_pointcloud2(_xyz_msg(fields=[_field("x", 0, 7), _field("y", 4, 7)])),
+    expect_input_error(lambda: read_pointcloud2(_xyz_msg(fields=[_field("x", 0, 7), _field("y", 4, 7)])),
             "fields", "missing z")
     bad_count = [_field("x", 0, 7, count=3), _field("y", 4, 7), _field("z", 8, 7)]
-    _expect(lambda: read_pointcloud2(_xyz_msg(fields=bad_count)), "fields.x", "count")
+    expect_input_error(lambda: read_pointcloud2(_xyz_msg(fields=bad_count)), "fields.x", "count")
     past = [_field("x", 0, 7), _field("y", 4, 7), _field("z", 10, 7)]
-    _expect(lambda: read_pointcloud2(_xyz_msg(fields=past)), "fields.z", "past point_step")
+    expect_input_error(lambda: read_pointcloud2(_xyz_msg(fields=past)), "fields.z", "past point_step")
     unknown = [_field("x", 0, 9), _field("y", 4, 7), _field("z", 8, 7)]
-    _expect(lambda: read_pointcloud2(_xyz_msg(fields=unknown)), "fields.x", "datatype 9")
-    _expect(lambda: read_pointcloud2(_xyz_msg(data=np.zeros(20, np.uint8))), "data", "need 24")
-    _expect(lambda: read_pointcloud2(_xyz_msg(row_step=12)), "row_step", "< width")
+    expect_input_error(lambda: read_pointcloud2(_xyz_msg(fields=unknown)), "fields.x", "datatype 9")
+    expect_input_error(lambda: read_pointcloud2(_xyz_msg(data=np.zeros(20, np.uint8))), "data", "need 24")
+    expect_input_error(lambda: read_pointcloud2(_xyz_msg(row_step=12)), "row_step", "< width")
 
 
 def _write_raw_bag(path: Path, topics: dict[str, list[tuple[int, object]]]) -> None:
@@ -170,11 +162,11 @@ def test_topic_choice_and_errors(tmp_path):
                           "/s": [(3, _string("hi"))]})
     assert bag_topics(path)["/s"] == "std_msgs/msg/String"
     assert check_topic(path, "/q", (POINTCLOUD2,)) == "/q"
-    _expect(lambda: check_topic(path, "/nope", (POINTCLOUD2,)), "topic", "no topic '/nope'")
-    e = _expect(lambda: check_topic(path, "/s", (POINTCLOUD2,)), "topic",
+    expect_input_error(lambda: check_topic(path, "/nope", (POINTCLOUD2,)), "topic", "no topic '/nope'")
+    e = expect_input_error(lambda: check_topic(path, "/s", (POINTCLOUD2,)), "topic",
                 "/s is std_msgs/msg/String")
     assert POINTCLOUD2 in e.reason
-    _expect(lambda: check_topic(path, None, (POINTCLOUD2,)), "topic", "2 ")
+    expect_input_error(lambda: check_topic(path, None, (POINTCLOUD2,)), "topic", "2 ")
     one = tmp_path / "one"
     _write_raw_bag(one, {"/p": [(1, _ros2_cloud(1))], "/s": [(3, _string("hi"))]})
     assert check_topic(one, None, (POINTCLOUD2,)) == "/p"
@@ -182,16 +174,16 @@ def test_topic_choice_and_errors(tmp_path):
 
 
 def test_not_a_bag_and_corrupt_bags(tmp_path):
-    _expect(lambda: bag_topics(tmp_path / "missing.bag"), "path", "not found")
+    expect_input_error(lambda: bag_topics(tmp_path / "missing.bag"), "path", "not found")
     (tmp_path / "plain").mkdir()
-    _expect(lambda: bag_topics(tmp_path / "plain"), "path", "metadata.yaml")
+    expect_input_error(lambda: bag_topics(tmp_path / "plain"), "path", "metadata.yaml")
     junk = tmp_path / "junk.bag"
     junk.write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 40)
-    _expect(lambda: bag_topics(junk), "bag", "cannot read")
+    expect_input_error(lambda: bag_topics(junk), "bag", "cannot read")
     folder = tmp_path / "bad2"
     folder.mkdir()
     (folder / "metadata.yaml").write_text("not: [a bag\n")
-    _expect(lambda: bag_topics(folder), "bag", "cannot read")
+    expect_input_error(lambda: bag_topics(folder), "bag", "cannot read")
 
 
 def test_writer_refuses_bad_arguments(tmp_path):
@@ -220,5 +212,5 @@ def test_bag_topic_fetches_by_receive_time(tmp_path):
         np.testing.assert_array_equal(read_pointcloud2(bag.message_at(5 * 10**9, 1).msg),
                                       clouds[1])
         assert bag.message_at(5 * 10**9, 0).header_stamp_ns == 3 * 10**9
-        _expect(lambda: bag.message_at(5 * 10**9, 2), "/p", "no message #2")
-    _expect(lambda: BagTopic(tmp_path / "b", "/q"), "topic", "no topic '/q'")
+        expect_input_error(lambda: bag.message_at(5 * 10**9, 2), "/p", "no message #2")
+    expect_input_error(lambda: BagTopic(tmp_path / "b", "/q"), "topic", "no topic '/q'")
