@@ -77,7 +77,7 @@ def run_case(scene: str, seed: int, work_dir: Path, seconds_s: float = SECONDS,
     """Both sides on one simulated scene (module docs)."""
     from freecap_graph.io.recording_manifest import read_recording_manifest
     from freecap_graph.pipeline.frontends import apply_frontend
-    from freecap_graph.pipeline.recording import read_cameras, read_scans
+    from freecap_graph.pipeline.recording import read_cameras, read_scans, recording_session
     from freecap_graph.pipeline.stages import PipelineParams, run_pipeline
     from freecap_graph.sim.params import load_scene_params
     from freecap_graph.sim.recording import write_recording
@@ -109,20 +109,13 @@ def run_case(scene: str, seed: int, work_dir: Path, seconds_s: float = SECONDS,
     step("import: sweeps")
     sec = {}
     t0 = time.perf_counter()
-    scans, info, _ = read_scans(manifest)
+    scans, info, rep = read_scans(manifest)
     sec["import_lidar_s"] = time.perf_counter() - t0
     step("import: 2D detection and tracking")
     t0 = time.perf_counter()
     cams, sources, _ = read_cameras(manifest)
     sec["detect_track_2d_s"] = time.perf_counter() - t0
-    from freecap_graph.core.types import LidarPeople
-    from freecap_graph.pipeline.recording import _ground_truth
-
-    session = Session(manifest.name, float(1.0 / np.median(np.diff(scans.timestamps_s))),
-                      LidarPeople.empty(scans.timestamps_s), cams, scans,
-                      _ground_truth(manifest, scans, [c.camera_id for c in cams]),
-                      lidar_people_pending=True,
-                      recording=dataclasses.replace(info, cameras=sources))
+    session = recording_session(manifest, scans, info, rep, cams, sources)
     step("learned front-ends")
     t0 = time.perf_counter()
     session = apply_frontend(session, "learned")

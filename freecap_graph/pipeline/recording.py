@@ -222,13 +222,21 @@ def import_recording(manifest: RecordingManifest, progress: Progress | None = No
     """The session of a recording (module docs) and what the import found."""
     scans, info, rep = read_scans(manifest, progress)
     cams, sources, lines = read_cameras(manifest, progress)
-    info = dataclasses.replace(info, cameras=sources)
+    return (recording_session(manifest, scans, info, rep, cams, sources),
+            dataclasses.replace(rep, cameras=lines))
+
+
+def recording_session(manifest: RecordingManifest, scans: LidarScans, info: RecordingInfo,
+                      rep: ImportReport, cams: tuple[CameraStream, ...],
+                      sources: tuple[CameraSource, ...]) -> Session:
+    """The session of ``read_scans``' and ``read_cameras``' outputs: LiDAR people pending,
+    the manifest's ground truth attached when it names one."""
     gt = None
     if manifest.ground_truth:
         gt = _ground_truth(manifest, scans, [c.camera_id for c in cams])
-    session = Session(manifest.name, rep.lidar_rate_hz, LidarPeople.empty(scans.timestamps_s),
-                      cams, scans, gt, lidar_people_pending=True, recording=info)
-    return session, dataclasses.replace(rep, cameras=lines)
+    return Session(manifest.name, rep.lidar_rate_hz, LidarPeople.empty(scans.timestamps_s),
+                   cams, scans, gt, lidar_people_pending=True,
+                   recording=dataclasses.replace(info, cameras=sources))
 
 
 def _ground_truth(manifest: RecordingManifest, scans: LidarScans, camera_ids: list[str]):
