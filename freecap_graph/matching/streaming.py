@@ -71,7 +71,7 @@ import numpy as np
 
 from freecap_graph.core.background import Background
 from freecap_graph.core.forked import Forked, can_fork
-from freecap_graph.core.skeleton import NUM_BODY_POSE_JOINTS, SMPL24, get_convention
+from freecap_graph.core.skeleton import NUM_BODY_POSE_JOINTS, get_convention
 from freecap_graph.core.types import (
     Association,
     CameraIntrinsics,
@@ -85,6 +85,7 @@ from freecap_graph.matching.clock import (
     estimate_time_offset,
     shift_camera,
 )
+from freecap_graph.matching.lidar_buffer import LidarBuffer
 from freecap_graph.matching.params import PcmParams
 from freecap_graph.matching.pcm import PcmCore, PcmResult
 from freecap_graph.matching.pnp import cTw_to_wTc
@@ -126,54 +127,6 @@ class FrameUpdate:
     rechecked: bool
 
 
-def _empty_lidar() -> LidarPeople:
-    return LidarPeople(np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 0, 24, 3)),
-                       np.zeros((0, 0, 24)), np.zeros((0, 0, 23, 3)), np.zeros((0, 0), np.int64))
-
-
-class _LidarBuffer:
-    """LiDAR frames received so far (or since the last :meth:`forget_before`), as
-    per-frame (ids, arrays) records."""
-
-    def __init__(self) -> None:
-        self.times: list[float] = []
-        self.frames: list[tuple] = []   # (ids, kp (P,24,3), conf (P,24), bp (P,23,3), npts)
-
-    def push(self, lp: LidarPeople) -> None:
-        for f in range(len(lp.timestamps_s)):
-            t = float(lp.timestamps_s[f])
-            if self.times and not t > self.times[-1]:
-                raise ValueError(f"LiDAR frames must arrive in time order ({t} after "
-                                 f"{self.times[-1]})")
-            has = np.isfinite(lp.keypoints_w[:, f]).any(axis=(1, 2)) | \
-                np.isfinite(lp.body_pose[:, f]).any(axis=(1, 2))
-            self.times.append(t)
-            self.frames.append((lp.track_ids[has], lp.keypoints_w[has, f],
-                                lp.keypoint_conf[has, f], lp.body_pose[has, f],
-                                lp.num_points[has, f]))
-
-    def forget_before(self, i: int) -> None:
-        """Drop the frames before index ``i`` (indices then start at 0 again)."""
-        del self.times[:i]
-        del self.frames[:i]
-
-    def people(self, i0: int, i1: int) -> LidarPeople:
-        """Dense :class:`LidarPeople` of frames i0..i1 (inclusive), union of track ids."""
-        frames = self.frames[i0:i1 + 1]
-        ids = np.unique(np.concatenate([fr[0] for fr in frames])) if frames else \
-            np.zeros(0, np.int64)
-        P, F = len(ids), len(frames)
-        kp = np.full((P, F, SMPL24.num_joints, 3), np.nan)
-        conf = np.zeros((P, F, SMPL24.num_joints))
-        bp = np.full((P, F, NUM_BODY_POSE_JOINTS, 3), np.nan)
-        npts = np.zeros((P, F), np.int64)
-        for f, (fid, k, c, b, n) in enumerate(frames):
-            r = np.searchsorted(ids, fid)
-            kp[r, f], conf[r, f], bp[r, f], npts[r, f] = k, c, b, n
-        return LidarPeople(np.asarray(self.times[i0:i1 + 1], np.float64), ids.astype(np.int64),
-                           kp, conf, bp, npts)
-
-
 class StreamingPCM:
     """Incremental PCM for one camera (see module docstring).
 
@@ -201,7 +154,7 @@ class StreamingPCM:
         self.convention = convention
         self.intrinsics = intrinsics
         self.core = PcmCore(camera_id, intrinsics, self.params, body_model)
-        self._lidar = _LidarBuffer()
+        self._lidar = LidarBuffer()
         self._pending: list[tuple] = []   # (t, ids, kp (M,K,3), bp (M,23,3))
         self._last_cam_t: float | None = None
         self._assoc: tuple[Association, ...] = ()
@@ -369,7 +322,7 @@ class StreamingPCM:
         t_l = self._lidar.times
         n = sum(1 for r in self._pending if r[0] <= end)
         window = self._camera_people(self._pending[:n])
-        lidar = self._lidar.people(0, len(t_l) - 1) if t_l else _empty_lidar()
+        lidar = self._lidar.people(0, len(t_l) - 1) if t_l else LidarPeople.empty(np.zeros(0))
         params = self.params
         return (lambda: estimate_time_offset(lidar, window, params)), n
 
@@ -421,7 +374,7 @@ class StreamingPCM:
             hi = int(min(len(tl) - 1, i1.max()))
             lidar = self._lidar.people(lo, hi)
         else:
-            lidar = _empty_lidar()
+            lidar = LidarPeople.empty(np.zeros(0))
         cf = align_camera_frames(lidar, cam, self.intrinsics, self.params,
                                  frame_offset=self.core.num_frames)
         frames = self.core.ingest(cf, stamps.timestamps_s)
