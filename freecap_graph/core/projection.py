@@ -33,3 +33,23 @@ def projection_jacobian(wTc: np.ndarray, K: np.ndarray, X: np.ndarray
     """Project world points X (n, 3): returns uv (n, 2), d uv / d X (n, 2, 3), depth (n,)."""
     n = len(X)
     return projection_jacobians(np.broadcast_to(wTc, (n, 4, 4)), np.broadcast_to(K, (n, 3, 3)), X)
+
+
+def project_per_frame(points_w: np.ndarray, wTc: np.ndarray, K: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pinhole projection of points through one camera pose per frame.
+
+    Args:
+        points_w: (P, F, J, 3) world points (NaN: absent); wTc: (F, 4, 4); K: (3, 3).
+
+    Returns:
+        u, v: (P, F, J) pixels (NaN or inf where depth is 0 or the point absent);
+        z: (P, F, J) depth along the optical axis.
+    """
+    R, c = wTc[:, :3, :3], wTc[:, :3, 3]
+    Xc = np.einsum("fji,pfnj->pfni", R, points_w - c[None, :, None])   # R^T (X - c)
+    z = Xc[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = K[0, 0] * Xc[..., 0] / z + K[0, 1] * Xc[..., 1] / z + K[0, 2]
+        v = K[1, 1] * Xc[..., 1] / z + K[1, 2]
+    return u, v, z

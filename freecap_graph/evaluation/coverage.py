@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from freecap_graph.core.projection import MIN_DEPTH_M
+from freecap_graph.core.projection import MIN_DEPTH_M, project_per_frame
 from freecap_graph.core.types import Association, CameraIntrinsics, GroundTruth
 
 GROUPS = ("seen", "seen2", "unseen")
@@ -73,13 +73,8 @@ def joints_in_view(joints_w: np.ndarray, wTc: np.ndarray, intr: CameraIntrinsics
     Returns:
         (P, F) int, joints in front of the camera and inside the image.
     """
-    R, c = wTc[:, :3, :3], wTc[:, :3, 3]
-    Xc = np.einsum("fji,pfnj->pfni", R, joints_w - c[None, :, None])   # R^T (X - c)
-    z = Xc[..., 2]
-    K = intr.K
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = K[0, 0] * Xc[..., 0] / z + K[0, 1] * Xc[..., 1] / z + K[0, 2]
-        v = K[1, 1] * Xc[..., 1] / z + K[1, 2]
+    u, v, z = project_per_frame(joints_w, wTc, intr.K)
+    with np.errstate(invalid="ignore"):
         ok = (z >= min_depth_m) & (u >= 0) & (u < intr.width_px) & (v >= 0) \
             & (v < intr.height_px)
     return ok.sum(-1)

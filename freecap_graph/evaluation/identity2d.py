@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from freecap_graph.core.projection import MIN_DEPTH_M, project_per_frame
 from freecap_graph.core.types import CameraPeople, CameraStream, GroundTruth
 
 
@@ -54,14 +55,9 @@ def true_person_boxes(cam: CameraStream, gt: GroundTruth, lidar_times_s: np.ndar
     t = gt.camera_times_s[cam.camera_id]
     wTc = gt.camera_wTc[cam.camera_id]
     J = _interp_joints(lidar_times_s, gt.joints_w, t)           # (P, Fc, 24, 3)
-    R, c = wTc[:, :3, :3], wTc[:, :3, 3]
-    Xc = np.einsum("fji,pfnj->pfni", R, J - c[None, :, None])   # R^T (X - c)
-    z = Xc[..., 2]
-    K = cam.intrinsics.K
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = K[0, 0] * Xc[..., 0] / z + K[0, 2]
-        v = K[1, 1] * Xc[..., 1] / z + K[1, 2]
-    ok = (z > 0.3).all(-1)
+    u, v, z = project_per_frame(J, wTc, cam.intrinsics.K)
+    with np.errstate(invalid="ignore"):
+        ok = (z > MIN_DEPTH_M).all(-1)
     centre = np.stack([np.nanmean(u, -1), np.nanmean(v, -1)], -1)
     height = np.nanmax(v, -1) - np.nanmin(v, -1)
     centre[~ok] = np.nan
